@@ -1,0 +1,1 @@
+"""Figures (matplotlib, Agg backend). Kept out of the numerical modules."""

@@ -1,0 +1,255 @@
+"""The policy contract shared by every policy type, the speed profile, and the model file.
+
+Every policy (the learned Lyapunov policy, SEDS, the obstacle-modulated wrapper) is a
+:class:`Policy`:
+
+* ``policy(x)`` — x of shape (B, d) or (d,), NumPy or torch — returns velocities of the same
+  shape and type (m/s);
+* ``policy.value(x)`` returns the Lyapunov function V, shape (B,) (or a scalar for (d,));
+* ``policy.goal`` (d,) is the equilibrium, ``policy.dimension`` is d.
+
+Subclasses implement the batched NumPy kernels :meth:`Policy._velocity` and
+:meth:`Policy._value`. A policy file (``.lp``) is a safetensors file: the arrays of the policy
+plus a JSON config in the header metadata (``kind``, goal, settings, library version);
+:func:`load_policy` rebuilds the exact policy from it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from abc import ABC, abstractmethod
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import ModelFileError
+from .io import atomic_path
+
+FloatArray = NDArray[np.float64]
+
+FILE_FORMAT = "lyapunov-policy"
+_REGISTRY: dict[str, type[Policy]] = {}
+
+
+@dataclass(frozen=True)
+class SpeedProfile:
+    """How a policy turns a unit direction into a velocity (the direction is never changed).
+
+    speed(x) = max_speed · min(1, ‖x − x_g‖ / taper_radius), then the whole vector is scaled
+    down (never up) so that every component respects ``velocity_limit``. The taper stops a
+    discrete-time rollout from chattering around the goal; because only the magnitude changes,
+    the Lyapunov decrease along the direction is untouched.
+    """
+
+    max_speed: float  # m/s along the direction, far from the goal
+    taper_radius: float  # m; inside it the speed falls linearly to 0 at the goal
+    velocity_limit: tuple[float, ...] | None = None  # per-axis |v_i| limit, m/s
+
+    def apply(self, direction: FloatArray, x: FloatArray, goal: FloatArray) -> FloatArray:
+        """Velocities (B, d) from unit directions (B, d) at positions x (B, d)."""
+        r = np.linalg.norm(x - goal, axis=1)  # (B,)
+        speed = self.max_speed * np.minimum(1.0, r / max(self.taper_radius, 1e-12))
+        v = direction * speed[:, None]
+        if self.velocity_limit is not None:
+            lim = np.asarray(self.velocity_limit)
+            ratio = np.max(np.abs(v) / lim, axis=1)  # (B,)
+            v = v / np.maximum(ratio, 1.0)[:, None]
+        return v
+
+    @classmethod
+    def for_scene(cls, velocity_limit: ArrayLike, scale: float) -> SpeedProfile:
+        """Default for a scene: top speed = the smallest axis limit; taper over 5% of its size."""
+        lim = np.asarray(velocity_limit, dtype=np.float64).ravel()
+        return cls(float(lim.min()), 0.05 * float(scale), tuple(float(v) for v in lim))
+
+    def to_config(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_config(cls, cfg: dict[str, Any]) -> SpeedProfile:
+        vl = cfg.get("velocity_limit")
+        return cls(
+            float(cfg["max_speed"]),
+            float(cfg["taper_radius"]),
+            None if vl is None else tuple(float(v) for v in vl),
+        )
+
+
+class Policy(ABC):
+    """Base class of every policy type (see the module docstring for the contract)."""
+
+    kind: ClassVar[str] = ""
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.kind:
+            _REGISTRY[cls.kind] = cls
+
+    goal: FloatArray  # (d,)
+
+    @property
+    def dimension(self) -> int:
+        return int(self.goal.shape[0])
+
+    # -- kernels (batched NumPy, float64) --------------------------------------------------------
+    @abstractmethod
+    def _velocity(self, x: FloatArray) -> FloatArray:
+        """Velocities (B, d) at positions x (B, d)."""
+
+    @abstractmethod
+    def _value(self, x: FloatArray) -> FloatArray:
+        """Lyapunov function V (B,) at positions x (B, d)."""
+
+    # -- public, type- and shape-preserving wrappers ------------------------------------------
+    def __call__(self, x: Any) -> Any:
+        arr, single, back = self._prepare(x)
+        v = self._velocity(arr)
+        return back(v[0] if single else v)
+
+    def value(self, x: Any) -> Any:
+        arr, single, back = self._prepare(x)
+        val = self._value(arr)
+        return back(val[0] if single else val)
+
+    def _prepare(self, x: Any) -> tuple[FloatArray, bool, Any]:
+        back: Any = _identity
+        if not isinstance(x, np.ndarray) and type(x).__module__.startswith("torch"):
+            import torch
+
+            t = x
+            x = t.detach().cpu().numpy()
+
+            def back(a: Any) -> Any:
+                return torch.as_tensor(np.asarray(a), dtype=t.dtype, device=t.device)
+
+        arr = np.asarray(x, dtype=np.float64)
+        single = arr.ndim == 1
+        arr = np.atleast_2d(arr)
+        if arr.ndim != 2 or arr.shape[1] != self.dimension:
+            raise ValueError(
+                f"{type(self).__name__}: expected positions of shape (B, {self.dimension}) or "
+                f"({self.dimension},), got {np.shape(x)}"
+            )
+        return arr, single, back
+
+    # -- persistence ---------------------------------------------------------------------
+    def state(self) -> tuple[dict[str, FloatArray], dict[str, Any]]:
+        """Arrays and JSON-serialisable config that :meth:`from_state` rebuilds the policy from."""
+        raise ModelFileError(f"{type(self).__name__} cannot be saved")
+
+    @classmethod
+    def from_state(cls, tensors: dict[str, FloatArray], config: dict[str, Any]) -> Policy:
+        raise ModelFileError(f"{cls.__name__} cannot be loaded")
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the policy to ``path`` (safetensors + JSON config), atomically."""
+        from safetensors.numpy import save_file
+
+        from . import __version__
+
+        tensors, config = self.state()
+        meta = {
+            "format": FILE_FORMAT,
+            "kind": self.kind,
+            "version": __version__,
+            "config": json.dumps(config),
+        }
+        arrays = {k: np.ascontiguousarray(v) for k, v in tensors.items()}
+        with atomic_path(path) as tmp:
+            save_file(arrays, str(tmp), metadata=meta)
+        return Path(path)
+
+
+def _identity(a: Any) -> Any:
+    return a
+
+
+def read_policy_file(
+    path: str | os.PathLike[str],
+) -> tuple[str, dict[str, FloatArray], dict[str, Any]]:
+    """(kind, arrays, config) of a policy file, with clear errors for corrupt files."""
+    from safetensors import safe_open
+
+    p = Path(path)
+    if not p.is_file():
+        raise ModelFileError(f"{p}: no such policy file")
+    try:
+        with safe_open(str(p), framework="numpy") as f:
+            meta = f.metadata() or {}
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except Exception as exc:
+        raise ModelFileError(
+            f"{p}: not a readable policy file ({type(exc).__name__}: {exc})"
+        ) from None
+    if meta.get("format") != FILE_FORMAT:
+        raise ModelFileError(f"{p}: not a lyapunov-policy model file (no format tag)")
+    try:
+        config = json.loads(meta["config"])
+    except (KeyError, json.JSONDecodeError) as exc:
+        raise ModelFileError(f"{p}: the model config is missing or corrupt ({exc})") from None
+    return meta.get("kind", ""), tensors, config
+
+
+def load_policy(path: str | os.PathLike[str]) -> Policy:
+    """Rebuild the exact policy saved at ``path`` (any registered policy kind)."""
+    kind, tensors, config = read_policy_file(path)
+    _import_policy_modules()
+    cls = _REGISTRY.get(kind)
+    if cls is None:
+        raise ModelFileError(
+            f"{path}: unknown policy kind {kind!r} (known: {', '.join(sorted(_REGISTRY))})"
+        )
+    try:
+        return cls.from_state(tensors, config)
+    except ModelFileError:
+        raise
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ModelFileError(
+            f"{path}: the {kind} model does not match its config ({type(exc).__name__}: {exc})"
+        ) from None
+
+
+def _import_policy_modules() -> None:
+    """Import the modules that register policy kinds (kept lazy: torch is heavy)."""
+    import importlib
+
+    for mod in ("lyapunov", "seds", "modulation"):
+        try:
+            importlib.import_module(f"lyapunov_policy.{mod}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"lyapunov_policy.{mod}":
+                raise
+
+
+class AttractorPolicy(Policy):
+    """The simplest stable policy: straight to the goal, V(x) = ‖x − x_g‖².
+
+    A reference point for tests and benchmarks (every other policy is compared against the
+    same contract); it knows nothing of obstacles.
+    """
+
+    kind = "attractor"
+
+    def __init__(self, goal: ArrayLike, speed: SpeedProfile) -> None:
+        self.goal = np.asarray(goal, dtype=np.float64).ravel()
+        self.speed = speed
+
+    def _velocity(self, x: FloatArray) -> FloatArray:
+        e = self.goal - x
+        n = np.linalg.norm(e, axis=1, keepdims=True)
+        direction = np.divide(e, n, out=np.zeros_like(e), where=n > 0)
+        return self.speed.apply(direction, x, self.goal)
+
+    def _value(self, x: FloatArray) -> FloatArray:
+        return np.sum((x - self.goal) ** 2, axis=1)
+
+    def state(self) -> tuple[dict[str, FloatArray], dict[str, Any]]:
+        return {"goal": self.goal}, {"speed": self.speed.to_config()}
+
+    @classmethod
+    def from_state(cls, tensors: dict[str, FloatArray], config: dict[str, Any]) -> Policy:
+        return cls(tensors["goal"], SpeedProfile.from_config(config["speed"]))

@@ -25,3 +25,7 @@ class ModelFileError(LyapunovPolicyError, ValueError):
 
 class TrainingError(LyapunovPolicyError, RuntimeError):
     """Training cannot proceed (e.g. the loss became non-finite)."""
+
+
+class MetricsError(LyapunovPolicyError, ValueError):
+    """A metric got inputs it cannot compare (wrong shapes, empty or non-finite trajectories)."""

@@ -95,7 +95,9 @@ class ConvexHull:
     facet_normals: FloatArray = field(init=False, repr=False)  # (m, d)
     facet_offsets: FloatArray = field(init=False, repr=False)  # (m,)
     simplices: NDArray[np.intp] = field(init=False, repr=False)  # (m, d) vertex indices
-    _coal: dict[str, Any] = field(init=False, repr=False, compare=False)
+    _coal: dict[str, Any] = field(init=False, repr=False, compare=False)  # shared by .at()
+    _transform: Any = field(init=False, repr=False, compare=False)  # this placement's coal pose
+    _unrotated: bool = field(init=False, repr=False, compare=False)  # rotation is the identity
 
     def __post_init__(self) -> None:
         pts = _as_points(self.vertices, self.name)
@@ -140,6 +142,8 @@ class ConvexHull:
         if not (np.all(np.isfinite(self.position)) and np.all(np.isfinite(self.rotation))):
             raise GeometryError(f"hull {self.name!r}: position or rotation is not finite")
         object.__setattr__(self, "_coal", {})
+        object.__setattr__(self, "_transform", None)
+        object.__setattr__(self, "_unrotated", bool(np.array_equal(self.rotation, np.eye(d))))
 
     # -- construction helpers -------------------------------------------------------------
     @classmethod
@@ -180,16 +184,20 @@ class ConvexHull:
         return cls((corners * s) @ rot.T + c, name=name)
 
     def at(self, position: ArrayLike, rotation: ArrayLike | None = None) -> ConvexHull:
-        """The same hull placed at ``position`` (and ``rotation``); shares the coal geometry."""
-        new = ConvexHull.__new__(ConvexHull)
-        for name in ("vertices", "name", "reference", "facet_normals", "facet_offsets"):
-            object.__setattr__(new, name, getattr(self, name))
-        object.__setattr__(new, "simplices", self.simplices)
-        object.__setattr__(new, "_coal", self._coal)
-        pos = np.asarray(position, dtype=np.float64).reshape(self.dimension)
-        rot = self.rotation if rotation is None else np.asarray(rotation, dtype=np.float64)
-        object.__setattr__(new, "position", pos)
-        object.__setattr__(new, "rotation", rot.reshape(self.dimension, self.dimension))
+        """The same hull placed at ``position`` (and ``rotation``); shares the coal geometry.
+
+        Cheap (a shallow copy): it is called once per query in control loops.
+        """
+        new = object.__new__(ConvexHull)
+        attrs = new.__dict__
+        attrs.update(self.__dict__)
+        d = self.vertices.shape[1]
+        attrs["position"] = np.asarray(position, dtype=np.float64).reshape(d)
+        attrs["_transform"] = None
+        if rotation is not None:
+            rot = np.asarray(rotation, dtype=np.float64).reshape(d, d)
+            attrs["rotation"] = rot
+            attrs["_unrotated"] = bool(np.array_equal(rot, np.eye(d)))
         return new
 
     # -- properties -------------------------------------------------------------------------
@@ -242,16 +250,29 @@ class ConvexHull:
         return geom
 
     def coal_transform(self) -> Any:
-        import coal
+        """The coal pose of this placement (built once per placed hull)."""
+        tf = self._transform
+        if tf is None:
+            import coal
 
-        if self.dimension == 2:
-            rot = np.eye(3)
-            rot[:2, :2] = self.rotation
-            return coal.Transform3s(rot, np.array([*self.position, 0.0]))
-        return coal.Transform3s(np.ascontiguousarray(self.rotation), self.position.copy())
+            tf = coal.Transform3s()
+            if self.vertices.shape[1] == 2:
+                t3 = np.zeros(3)
+                t3[:2] = self.position
+                tf.setTranslation(t3)
+                if not self._unrotated:
+                    rot = np.eye(3)
+                    rot[:2, :2] = self.rotation
+                    tf.setRotation(rot)
+            else:
+                tf.setTranslation(self.position)
+                if not self._unrotated:
+                    tf.setRotation(np.ascontiguousarray(self.rotation))
+            object.__setattr__(self, "_transform", tf)
+        return tf
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Contact:
     """Result of a signed-distance query between hulls ``a`` and ``b``.
 
@@ -273,16 +294,10 @@ class _CoalQuery:
     def __init__(self) -> None:
         import coal
 
-        self.coal = coal
+        self.distance = coal.distance
         self.request = coal.DistanceRequest()
         self.request.enable_signed_distance = True
-        self.request.enable_nearest_points = True
         self.result = coal.DistanceResult()
-
-    def __call__(self, ga: Any, ta: Any, gb: Any, tb: Any) -> tuple[float, Any]:
-        self.result.clear()  # a reused result otherwise returns stale values
-        dist = self.coal.distance(ga, ta, gb, tb, self.request, self.result)
-        return float(dist), self.result
 
 
 _QUERY: _CoalQuery | None = None
@@ -302,25 +317,20 @@ def signed_distance(a: ConvexHull, b: ConvexHull) -> Contact:
     shape 1 to shape 2, so it is negated), never from the witness-point difference, which flips
     sign on penetration.
     """
-    if a.dimension != b.dimension:
+    if a.vertices.shape[1] != b.vertices.shape[1]:
         raise GeometryError(
             f"signed_distance: hulls {a.name!r} ({a.dimension}D) and {b.name!r} "
             f"({b.dimension}D) have different dimensions"
         )
-    d = a.dimension
-    dist, res = _query()(
-        a.coal_geometry(), a.coal_transform(), b.coal_geometry(), b.coal_transform()
+    d = a.vertices.shape[1]
+    q = _QUERY or _query()
+    res = q.result
+    res.clear()  # a reused result otherwise returns stale values
+    dist = q.distance(
+        a.coal_geometry(), a.coal_transform(), b.coal_geometry(), b.coal_transform(), q.request, res
     )
-    normal = -np.asarray(res.normal, dtype=np.float64)[:d]
-    norm = np.linalg.norm(normal)
-    if norm > 0:
-        normal = normal / norm
-    return Contact(
-        distance=dist,
-        point_a=np.asarray(res.getNearestPoint1(), dtype=np.float64)[:d],
-        point_b=np.asarray(res.getNearestPoint2(), dtype=np.float64)[:d],
-        normal=normal,
-    )
+    # coal's normal is unit length already; negate it to point from b to a.
+    return Contact(dist, res.getNearestPoint1()[:d], res.getNearestPoint2()[:d], -res.normal[:d])
 
 
 def signed_distances_coal(
@@ -342,15 +352,14 @@ def signed_distances_coal(
     return dist, normal
 
 
-def _closest_on_segments(
-    x: FloatArray, p0: FloatArray, p1: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """Distance (B, m) and closest points (B, m, d) from points x (B, d) to segments p0→p1."""
-    e = p1 - p0  # (m, d)
-    ee = np.maximum(np.einsum("md,md->m", e, e), 1e-300)
-    t = np.clip(np.einsum("bmd,md->bm", x[:, None, :] - p0, e) / ee, 0.0, 1.0)
-    closest = p0 + t[..., None] * e  # (B, m, d)
-    return np.linalg.norm(x[:, None, :] - closest, axis=-1), closest
+def _pad_rows(blocks: list[FloatArray], count: int) -> FloatArray:
+    """Stack per-obstacle feature blocks (m_j, ...) into (J, count, ...), padding each block by
+    repeating its first row (a duplicate never changes a min or a max)."""
+    out = []
+    for blk in blocks:
+        reps = np.repeat(blk[:1], count - len(blk), axis=0)
+        out.append(np.concatenate([blk, reps], axis=0))
+    return np.stack(out)
 
 
 class TranslationalClearance:
@@ -358,8 +367,11 @@ class TranslationalClearance:
 
     ``robot`` keeps its rotation; ``positions`` (B, d) are robot positions (the robot frame's
     origin in the world). Each obstacle ``O_j`` becomes the Minkowski difference
-    ``C_j = O_j ⊕ (−R)`` once; a query is then a point-to-polytope distance, vectorised over
-    positions and obstacles.
+    ``C_j = O_j ⊕ (−R)`` once; a query is then a point-to-polytope distance: inside, minus the
+    distance to the nearest facet plane; outside, the distance to the nearest edge segment (or,
+    in 3D, triangle interior). Every feature of every obstacle is evaluated with a few matrix
+    products over (B, J·features); the winning feature's closest point is then recomputed
+    directly, so the result is exact to rounding (no |x|² − 2x·p + |p|² cancellation).
     """
 
     def __init__(self, robot: ConvexHull, obstacles: Sequence[ConvexHull]) -> None:
@@ -376,93 +388,100 @@ class TranslationalClearance:
         self.obstacles = tuple(obstacles)
         robot_pts = robot.vertices @ robot.rotation.T  # robot at the origin, world axes
         self.minkowski: list[ConvexHull] = []
-        seg0, seg1, owner = [], [], []
-        faces_a, faces_n, face_owner = [], [], []
-        for j, obs in enumerate(obstacles):
+        for obs in obstacles:
             diff = (obs.world_vertices[:, None, :] - robot_pts[None, :, :]).reshape(-1, d)
-            c = ConvexHull.of_points(diff, name=f"{obs.name}⊖robot")
-            self.minkowski.append(c)
-            edges = _hull_edges(c)
-            seg0.append(c.vertices[edges[:, 0]])
-            seg1.append(c.vertices[edges[:, 1]])
-            owner.append(np.full(len(edges), j))
-            if d == 3:
-                faces_a.append(c.vertices[c.simplices])
-                faces_n.append(c.facet_normals)
-                face_owner.append(np.full(len(c.simplices), j))
-        self._seg0 = np.vstack(seg0)
-        self._seg1 = np.vstack(seg1)
-        self._seg_owner = np.concatenate(owner)
+            self.minkowski.append(ConvexHull.of_points(diff, name=f"{obs.name}⊖robot"))
         n_obs = len(obstacles)
-        m_max = max(len(c.facet_offsets) for c in self.minkowski)
-        # Facets padded to a common count (padding never active: offset +inf).
-        self._normals = np.zeros((n_obs, m_max, d))
-        self._offsets = np.full((n_obs, m_max), np.inf)
-        for j, c in enumerate(self.minkowski):
-            m = len(c.facet_offsets)
-            self._normals[j, :m] = c.facet_normals
-            self._offsets[j, :m] = c.facet_offsets
+        # Facet planes n·x <= o: (J, F, d) and (J, F).
+        f_max = max(len(c.facet_offsets) for c in self.minkowski)
+        self._facet_n = _pad_rows([c.facet_normals for c in self.minkowski], f_max)
+        self._facet_o = _pad_rows([c.facet_offsets for c in self.minkowski], f_max)
+        # Edge segments p0 + t·e, t ∈ [0, 1]: (J, S, d).
+        edges = [_hull_edges(c) for c in self.minkowski]
+        s_max = max(len(e) for e in edges)
+        p0 = _pad_rows(
+            [c.vertices[e[:, 0]] for c, e in zip(self.minkowski, edges, strict=True)], s_max
+        )
+        p1 = _pad_rows(
+            [c.vertices[e[:, 1]] for c, e in zip(self.minkowski, edges, strict=True)], s_max
+        )
+        self._p0, self._e = p0, p1 - p0
+        self._ee = np.maximum(np.einsum("jsd,jsd->js", self._e, self._e), 1e-300)  # (J, S)
+        self._p0e = np.einsum("jsd,jsd->js", p0, self._e)
+        self._p0p0 = np.einsum("jsd,jsd->js", p0, p0)
+        # Flattened for matrix products: (d, J·S), (d, J·F).
+        self._p0_t = p0.reshape(-1, d).T.copy()
+        self._e_t = self._e.reshape(-1, d).T.copy()
+        self._fn_t = self._facet_n.reshape(-1, d).T.copy()
+        self._n_obs, self._s_max, self._f_max = n_obs, s_max, f_max
         if d == 3:
-            self._tri = np.vstack(faces_a)  # (T, 3, 3)
-            self._tri_n = np.vstack(faces_n)  # (T, 3)
-            self._tri_owner = np.concatenate(face_owner)
-        self._seg_index = [np.flatnonzero(self._seg_owner == j) for j in range(n_obs)]
-        if d == 3:
-            self._tri_index = [np.flatnonzero(self._tri_owner == j) for j in range(n_obs)]
+            # Triangle interiors: plane n·x = c and three in-plane inward edge normals m_k with
+            # x·m_k >= q_k iff the projection of x onto the plane lies inside the triangle.
+            tris = [c.vertices[c.simplices] for c in self.minkowski]  # (T_j, 3, 3)
+            t_max = max(len(t) for t in tris)
+            tri = _pad_rows(tris, t_max)  # (J, T, 3, 3)
+            tn = _pad_rows([c.facet_normals for c in self.minkowski], t_max)  # (J, T, 3)
+            self._tri_n = tn
+            self._tri_c = np.einsum("jtd,jtd->jt", tn, tri[:, :, 0])
+            ms, qs = [], []
+            for k in range(3):
+                a, b = tri[:, :, k], tri[:, :, (k + 1) % 3]
+                m = np.cross(tn, b - a)  # in-plane, inward for a counter-clockwise triangle
+                third = tri[:, :, (k + 2) % 3]
+                sign = np.sign(np.einsum("jtd,jtd->jt", m, third - a))[..., None]
+                m = m * sign
+                ms.append(m)
+                qs.append(np.einsum("jtd,jtd->jt", m, a))
+            self._tri_m_t = [m.reshape(-1, 3).T.copy() for m in ms]
+            self._tri_q = [q.reshape(-1) for q in qs]
+            self._tri_n_t = tn.reshape(-1, 3).T.copy()
+            self._t_max = t_max
 
     def __call__(self, positions: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Signed distances (B, n_obstacles) in m and unit normals (B, n_obstacles, d) pointing
         from each obstacle to the robot."""
-        x = np.atleast_2d(np.asarray(positions, dtype=np.float64))
-        if x.shape[1] != self.dimension:
+        x = np.asarray(positions, dtype=np.float64)
+        if x.ndim == 1:
+            x = x[None, :]
+        if x.ndim != 2 or x.shape[1] != self.dimension:
             raise GeometryError(f"positions must have shape (B, {self.dimension}), got {x.shape}")
-        b, n_obs, d = len(x), len(self.obstacles), self.dimension
-        # Inside test and depth: facet with the largest signed value n·x − offset.
-        viol = np.einsum("bd,jmd->bjm", x, self._normals) - self._offsets  # (B, J, M)
-        k = np.argmax(viol, axis=2)  # (B, J)
-        max_viol = np.take_along_axis(viol, k[..., None], axis=2)[..., 0]  # (B, J)
-        facet_normal = self._normals[np.arange(n_obs)[None, :], k]  # (B, J, d)
-        # Outside: Euclidean distance to the surface (edges, plus face interiors in 3D).
-        seg_d, seg_c = _closest_on_segments(x, self._seg0, self._seg1)  # (B, E)
-        surf_d = np.empty((b, n_obs))
-        surf_c = np.empty((b, n_obs, d))
-        for j in range(n_obs):
-            idx = self._seg_index[j]
-            dj, cj = seg_d[:, idx], seg_c[:, idx]
-            if d == 3:
-                fd, fc = self._face_distances(x, self._tri_index[j])
-                dj = np.concatenate([dj, fd], axis=1)
-                cj = np.concatenate([cj, fc], axis=1)
-            a = np.argmin(dj, axis=1)
-            surf_d[:, j] = dj[np.arange(b), a]
-            surf_c[:, j] = cj[np.arange(b), a]
-        inside = max_viol <= 0.0
-        dist = np.where(inside, max_viol, surf_d)
-        diff = x[:, None, :] - surf_c
+        b, j, d = len(x), self._n_obs, self.dimension
+        rows = np.arange(b)[:, None]
+        cols = np.arange(j)[None, :]
+        # Inside test and depth: the facet with the largest n·x − o.
+        viol = (x @ self._fn_t).reshape(b, j, self._f_max) - self._facet_o  # (B, J, F)
+        kf = np.argmax(viol, axis=2)  # (B, J)
+        depth = viol[rows, cols, kf]  # (B, J), <= 0 inside
+        # Nearest edge segment (squared distances by the expanded form, for selection only).
+        xe = (x @ self._e_t).reshape(b, j, self._s_max) - self._p0e  # (x − p0)·e
+        t = np.clip(xe / self._ee, 0.0, 1.0)
+        xx = np.einsum("bd,bd->b", x, x)[:, None, None]
+        xp = (x @ self._p0_t).reshape(b, j, self._s_max)
+        d2 = xx - 2.0 * xp + self._p0p0 - 2.0 * t * xe + t * t * self._ee  # (B, J, S)
+        ks = np.argmin(d2, axis=2)  # (B, J)
+        ts = t[rows, cols, ks]
+        closest = self._p0[cols, ks] + ts[..., None] * self._e[cols, ks]  # (B, J, d)
+        if d == 3:
+            h = (x @ self._tri_n_t).reshape(b, j, self._t_max) - self._tri_c  # signed height
+            inside_tri = np.ones(h.shape, dtype=bool)
+            for m_t, q in zip(self._tri_m_t, self._tri_q, strict=True):
+                inside_tri &= ((x @ m_t) - q).reshape(b, j, self._t_max) >= -1e-12
+            hf = np.where(inside_tri, np.abs(h), np.inf)
+            kt = np.argmin(hf, axis=2)
+            face_d = hf[rows, cols, kt]
+            seg_d = np.sqrt(np.maximum(d2[rows, cols, ks], 0.0))
+            use_face = face_d < seg_d
+            face_pt = x[:, None, :] - h[rows, cols, kt][..., None] * self._tri_n[cols, kt]
+            closest = np.where(use_face[..., None], face_pt, closest)
+        diff = x[:, None, :] - closest  # (B, J, d)
+        surf = np.sqrt(np.einsum("bjd,bjd->bj", diff, diff))
+        inside = depth <= 0.0
+        dist = np.where(inside, depth, surf)
+        facet_normal = self._facet_n[cols, kf]  # (B, J, d)
+        use_facet = inside | (surf < 1e-12)
         with np.errstate(invalid="ignore", divide="ignore"):
-            out_normal = diff / surf_d[..., None]
-        use_facet = inside | (surf_d < 1e-12)
-        normal = np.where(use_facet[..., None], facet_normal, out_normal)
+            normal = np.where(use_facet[..., None], facet_normal, diff / surf[..., None])
         return dist, normal
-
-    def _face_distances(
-        self, x: FloatArray, idx: NDArray[np.intp]
-    ) -> tuple[FloatArray, FloatArray]:
-        """Distance to triangle interiors (inf where the projection falls outside)."""
-        tri = self._tri[idx]  # (T, 3, 3)
-        n = self._tri_n[idx]  # (T, 3), unit outward
-        a, bb, c = tri[:, 0], tri[:, 1], tri[:, 2]
-        h = np.einsum("btd,td->bt", x[:, None, :] - a, n)  # (B, T)
-        proj = x[:, None, :] - h[..., None] * n  # (B, T, 3)
-        # Barycentric sign test: proj inside iff on the inner side of each edge.
-        inside = np.ones(h.shape, dtype=bool)
-        for p, q in ((a, bb), (bb, c), (c, a)):
-            edge_n = np.cross(q - p, n)  # points out of the triangle for ccw (p, q)
-            s = np.einsum("btd,td->bt", proj - p, edge_n)
-            ref = np.einsum("td,td->t", (a + bb + c) / 3.0 - p, edge_n)
-            inside &= s * np.sign(ref) >= -1e-12
-        dist = np.where(inside, np.abs(h), np.inf)
-        return dist, proj
 
     def min_distance(self, positions: ArrayLike) -> FloatArray:
         """(B,) signed distance to the nearest obstacle."""

@@ -1,0 +1,82 @@
+"""``evaluate`` (one policy against validation demonstrations) and ``reproduce`` (the whole
+experiment for a scene)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from ..cli import Subparsers
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from ..dataset import load_demonstrations
+    from ..evaluation import evaluate
+    from ..io import write_text
+    from ..policy import load_policy
+    from ..scene import load_scene
+
+    policy = load_policy(args.model)
+    scene = load_scene(args.scene)
+    demos = load_demonstrations(args.demos)
+    ev = evaluate(policy, scene, demos, avoid=args.avoid, max_grid_starts=args.max_grid_starts)
+    text = json.dumps(ev.as_dict(), indent=2)
+    if args.output:
+        write_text(args.output, text)
+        print(f"wrote {args.output}")
+    else:
+        print(text)
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from ..reproduce import reproduce
+
+    lyap: dict[str, object] = {}
+    if args.epochs is not None:
+        lyap["epochs"] = args.epochs
+    if args.time_budget is not None:
+        lyap["time_budget"] = args.time_budget
+    result = reproduce(
+        args.scene,
+        args.output,
+        force=args.force,
+        progress=not args.quiet,
+        workers=args.workers,
+        device=args.device,
+        seed=args.seed,
+        lyapunov=lyap,
+        methods=tuple(m.strip() for m in args.methods.split(",") if m.strip()),
+    )
+    print(f"report: {result.outdir / 'report.md'}")
+    return 0
+
+
+def register(sub: Subparsers) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="evaluate a policy: convergence, collisions, Lyapunov conditions, prediction error",
+    )
+    p.add_argument("model", help="policy file (.lp)")
+    p.add_argument("demos", help="validation demonstrations (.npz)")
+    p.add_argument("--scene", required=True, help="scene name or TOML path")
+    p.add_argument("--avoid", action="store_true", help="wrap the policy in obstacle avoidance")
+    p.add_argument("--max-grid-starts", type=int, default=None, help="subsample the dense grid")
+    p.add_argument("-o", "--output", help="write the metrics JSON here (default: print)")
+    p.set_defaults(func=_cmd_evaluate)
+
+    r = sub.add_parser(
+        "reproduce",
+        help="the whole experiment: demonstrations, both methods, metrics, figures, report",
+    )
+    r.add_argument("scene", help="scene name (hallway, cross) or TOML path")
+    r.add_argument("-o", "--output", required=True, help="output directory")
+    r.add_argument("--force", action="store_true", help="redo every stage instead of reusing files")
+    r.add_argument("--workers", type=int, default=None, help="trajectory-optimization processes")
+    r.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="torch device")
+    r.add_argument("--seed", type=int, default=0, help="split, training and evaluation seed")
+    r.add_argument("--methods", default="lyapunov,seds", help="comma-separated methods to run")
+    r.add_argument("--epochs", type=int, default=None, help="Lyapunov training epoch budget")
+    r.add_argument("--time-budget", type=float, default=None, help="Lyapunov training seconds")
+    r.add_argument("--quiet", action="store_true", help="no progress output")
+    r.set_defaults(func=_cmd_reproduce)

@@ -1,0 +1,1225 @@
+"""Lyapunov function learning and the gradient policy (the paper's Section III-B).
+
+The model (:class:`LyapunovNet`) is
+
+    V(x) = φ(u; θ) − φ(0; θ) + ‖u‖,        u = (x − x_g) / s,
+
+with φ an MLP with tanh activations (Table A1: hidden widths (128, 128, 128) in 2D,
+(256, 256, 256, 256) in 3D) and ``s`` a scalar length (m): the largest side of the box that
+holds the demonstrations, the goal and, when the demonstrations name a scene, the scene's
+limits. So u lies in [−1, 1]^d for every position of the workspace, scenes in metres and in
+millimetres (LASA) train alike, and the norm term ‖u‖ is measured in the same normalised units
+as φ's input (V is dimensionless). One isotropic scale (not one per axis) keeps angles intact:
+the cosine term of the loss sees the same directions in u as in x. V(x_g) = 0 exactly: the
+formula gives φ(0) − φ(0) + 0, and every code path returns exactly 0.0 at the goal.
+
+The policy (:class:`LyapunovPolicy`) moves along the steepest descent of V,
+
+    π(x) = −∇V(x) / ‖∇V(x)‖ · speed(x),
+
+where ``speed`` is a :class:`~lyapunov_policy.policy.SpeedProfile`: the top speed, tapered
+linearly to 0 inside a small radius around the goal (so a discrete-time rollout settles instead
+of chattering across the goal) and clipped to the per-axis velocity limit. Only the magnitude
+is changed, so V̇ = ∇V·π = −‖∇V‖·speed ≤ 0 wherever ∇V ≠ 0.
+
+Training (:func:`fit_lyapunov`, eq. 13) minimises the direction mismatch
+Σ_n (1 + cos(∇V(x_n), v_n)) subject to V(x_n) > 0 and V(x_{n+1}) ≤ (1 − ε) V(x_n) on every
+consecutive pair of every demonstration, with the constraints handled by an augmented
+Lagrangian (one multiplier per pair and constraint, updated every epoch) — see
+:func:`fit_lyapunov` for the details.
+
+Inference runs in hand-written NumPy (:class:`NumpyLyapunov`): a forward and an input-gradient
+pass in float64 with preallocated buffers for a single state (a 1 kHz control loop), and a
+chunked matrix-multiply path for batches (float64 by default, float32 on request for field
+plots).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import math
+import os
+import sys
+import time
+import warnings
+from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+
+from .dataset import Demonstrations
+from .errors import DatasetError, ModelFileError, TrainingError
+from .policy import Policy, SpeedProfile, load_policy
+from .settings import build_settings, settings_dict, settings_from_dict
+
+if TYPE_CHECKING:
+    from .training import TrainResult
+
+FloatArray = NDArray[np.float64]
+
+#: φ's hidden widths per dimension (the paper's Table A1); other dimensions use the 3D widths.
+DEFAULT_HIDDEN: dict[int, tuple[int, ...]] = {2: (128, 128, 128), 3: (256, 256, 256, 256)}
+
+#: A pair whose start lies within this normalised distance of the goal takes no constraint.
+_GOAL_RADIUS = 1e-9
+_TINY = 1e-30
+
+
+def default_hidden(dimension: int) -> tuple[int, ...]:
+    """φ's hidden widths for a ``dimension``-D problem (Table A1)."""
+    return DEFAULT_HIDDEN.get(dimension, DEFAULT_HIDDEN[3])
+
+
+# ---------------------------------------------------------------------------------------------
+# Settings
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LyapunovSettings:
+    """Model and training settings of :func:`fit_lyapunov` (keyword overrides, unknown keys raise).
+
+    The defaults are the paper's architecture (Table A1) and an augmented-Lagrangian schedule
+    that reaches feasibility on the built-in scenes within their time targets.
+    """
+
+    hidden: tuple[int, ...] | None = None  # φ's hidden widths; None: Table A1 for the dimension
+    epochs: int = 3000  # maximum number of epochs of this call (a budget)
+    time_budget: float | None = None  # s of wall time for this call; None: no time limit
+    lr: float = 1e-3  # Adam learning rate
+    batch_size: int = 2048  # points per mini-batch (whole demonstrations are kept together)
+    epsilon: float = 1e-3  # ε of eq. 13: required relative decrease of V per demonstration step
+    positivity_margin: float = 1e-3  # training asks V(x) ≥ margin·‖u‖ (checked: V(x) > 0)
+    decrease_margin: float = 1e-3  # training asks V(x') ≤ (1 − ε − margin) V(x) (checked: 1 − ε)
+    mu_init: float = 10.0  # initial augmented-Lagrangian penalty μ
+    mu_growth: float = 2.0  # μ ← min(mu_max, mu_growth·μ) when the violation did not shrink
+    mu_max: float = 1e4  # upper bound of μ
+    violation_shrink: float = 0.5  # μ grows unless the max violation fell below this × the last
+    patience: int = 100  # epochs without objective improvement > tol (while feasible) → converged
+    tol: float = 1e-3  # objective improvement that counts (the objective lies in [0, 2])
+    end_tolerance: float = 0.02  # demos must end within this × s of the goal; inf: no check
+    max_speed: float | None = None  # m/s; None: the scene's velocity limit, else demo speeds
+    taper_radius: float | None = None  # m; None: 5% of the scene / demonstration extent
+    dtype: str = "float32"  # training precision ("float32" or "float64")
+    threads: int | None = None  # torch CPU threads while training; None: torch's current setting
+
+
+def _settings_with(base: LyapunovSettings | None, overrides: dict[str, Any]) -> LyapunovSettings:
+    s = build_settings(LyapunovSettings, base, **overrides)
+    if s.hidden is not None:
+        object.__setattr__(s, "hidden", tuple(int(h) for h in s.hidden))
+    checks = [
+        (s.epochs >= 0, f"epochs must be >= 0, got {s.epochs}"),
+        (s.time_budget is None or s.time_budget > 0, "time_budget must be > 0 s or None"),
+        (s.lr > 0, f"lr must be > 0, got {s.lr}"),
+        (s.batch_size >= 1, f"batch_size must be >= 1, got {s.batch_size}"),
+        (0 <= s.epsilon < 1, f"epsilon must be in [0, 1), got {s.epsilon}"),
+        (s.positivity_margin >= 0, "positivity_margin must be >= 0"),
+        (0 <= s.decrease_margin < 1 - s.epsilon, "decrease_margin must be in [0, 1 − ε)"),
+        (s.mu_init > 0 and s.mu_max >= s.mu_init, "need 0 < mu_init <= mu_max"),
+        (s.mu_growth >= 1, "mu_growth must be >= 1"),
+        (0 < s.violation_shrink <= 1, "violation_shrink must be in (0, 1]"),
+        (s.patience >= 1, "patience must be >= 1"),
+        (s.tol >= 0, "tol must be >= 0"),
+        (s.end_tolerance >= 0, "end_tolerance must be >= 0 (inf: no check)"),
+        (s.max_speed is None or s.max_speed > 0, "max_speed must be > 0 or None"),
+        (s.taper_radius is None or s.taper_radius > 0, "taper_radius must be > 0 or None"),
+        (s.dtype in ("float32", "float64"), f"dtype must be float32 or float64, got {s.dtype!r}"),
+        (s.hidden is None or (len(s.hidden) > 0 and min(s.hidden) > 0), "bad hidden widths"),
+        (s.threads is None or s.threads >= 1, "threads must be >= 1 or None"),
+    ]
+    for ok, msg in checks:
+        if not ok:
+            raise TrainingError(f"LyapunovSettings: {msg}")
+    return s
+
+
+# ---------------------------------------------------------------------------------------------
+# The model
+# ---------------------------------------------------------------------------------------------
+
+
+class LyapunovNet(torch.nn.Module):
+    """V(x) = φ((x − x_g)/s) − φ(0) + ‖(x − x_g)/s‖, φ a tanh MLP (see the module docstring).
+
+    ``goal`` (d,) in m, ``scale`` s in m. Parameters are created in ``dtype``; :meth:`to` /
+    :meth:`double` convert them as for any module.
+    """
+
+    goal: torch.Tensor
+
+    def __init__(
+        self,
+        goal: ArrayLike,
+        scale: float,
+        hidden: Sequence[int] | None = None,
+        dtype: torch.dtype = torch.float64,
+    ) -> None:
+        super().__init__()
+        g = np.asarray(goal, dtype=np.float64).ravel()
+        if g.size < 1 or not np.all(np.isfinite(g)):
+            raise TrainingError(f"LyapunovNet: the goal must be a finite vector, got {g}")
+        if not (math.isfinite(scale) and scale > 0):
+            raise TrainingError(f"LyapunovNet: the scale must be a positive length, got {scale}")
+        d = int(g.size)
+        widths = default_hidden(d) if hidden is None else tuple(int(h) for h in hidden)
+        if not widths or min(widths) < 1:
+            raise TrainingError(f"LyapunovNet: bad hidden widths {widths}")
+        self.dimension = d
+        self.scale = float(scale)
+        self.hidden = widths
+        self.register_buffer("goal", torch.tensor(g, dtype=dtype))
+        sizes = (d, *widths)
+        self.hidden_layers = torch.nn.ModuleList(
+            torch.nn.Linear(a, b, dtype=dtype) for a, b in itertools.pairwise(sizes)
+        )
+        self.output = torch.nn.Linear(sizes[-1], 1, dtype=dtype)
+
+    # -- evaluation ----------------------------------------------------------------------------
+    def normalise(self, x: torch.Tensor) -> torch.Tensor:
+        """u = (x − x_g)/s, (B, d) → (B, d)."""
+        return (x - self.goal) / self.scale
+
+    def phi(self, u: torch.Tensor) -> torch.Tensor:
+        """φ(u) (B,) at normalised positions u (B, d)."""
+        h = u
+        for layer in self.hidden_layers:
+            h = torch.tanh(layer(h))
+        return self.output(h).squeeze(-1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """V (B,) at positions x (B, d) m, built from plain autograd-friendly operations."""
+        u = self.normalise(x)
+        r = torch.linalg.vector_norm(u, dim=-1)
+        v = self.phi(u) - self.phi(torch.zeros_like(u[:1])) + r
+        return torch.where(r > 0, v, torch.zeros_like(v))
+
+    def value_and_gradient_normalised(self, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """V (B,) and ∂V/∂u (B, d) at normalised positions u (B, d).
+
+        The input gradient is written out (a backward pass through the tanh layers) instead of
+        calling autograd with ``create_graph``: the result is an ordinary differentiable
+        expression of the parameters, so the training loss needs a single backward pass.
+        """
+        hs: list[torch.Tensor] = []
+        h = u
+        for layer in self.hidden_layers:
+            h = torch.tanh(layer(h))
+            hs.append(h)
+        phi = self.output(h).squeeze(-1)  # (B,)
+        phi0 = self.phi(torch.zeros_like(u[:1]))  # (1,)
+        r = torch.linalg.vector_norm(u, dim=-1)  # (B,)
+        v = torch.where(r > 0, phi - phi0 + r, torch.zeros_like(phi))
+        g: torch.Tensor = self.output.weight  # (1, H_L): ∂φ/∂h_L
+        for k in range(len(hs) - 1, -1, -1):
+            w = cast(torch.nn.Linear, self.hidden_layers[k]).weight  # (H_k, H_{k-1})
+            g = (g * (1.0 - hs[k] * hs[k])) @ w  # (B, H_{k-1})
+        unit = u / r.clamp_min(_TINY).unsqueeze(-1)  # ∂‖u‖/∂u, 0 at the goal
+        return v, g + unit
+
+    def value_and_gradient(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """V (B,) and ∇V (B, d) in 1/m at positions x (B, d) m."""
+        v, du = self.value_and_gradient_normalised(self.normalise(x))
+        return v, du / self.scale
+
+    # -- arrays --------------------------------------------------------------------------------
+    def arrays(self) -> dict[str, FloatArray]:
+        """The parameters as float64 NumPy arrays, keyed by their state-dict names."""
+        return {
+            k: v.detach().cpu().to(torch.float64).numpy().copy()
+            for k, v in self.state_dict().items()
+            if k != "goal"
+        }
+
+    def load_arrays(self, arrays: dict[str, NDArray[Any]]) -> None:
+        """Set the parameters from :meth:`arrays` output; shapes must match."""
+        own = {k: v for k, v in self.state_dict().items() if k != "goal"}
+        missing = sorted(set(own) - set(arrays))
+        extra = sorted(set(arrays) - set(own))
+        if missing or extra:
+            raise ModelFileError(
+                f"network weights do not match the architecture {self.hidden} "
+                f"(missing: {missing or 'none'}, unexpected: {extra or 'none'})"
+            )
+        with torch.no_grad():
+            for k, t in own.items():
+                a = np.asarray(arrays[k])
+                if tuple(a.shape) != tuple(t.shape):
+                    raise ModelFileError(
+                        f"weight {k!r} has shape {a.shape}, the architecture {self.hidden} "
+                        f"in {self.dimension}D needs {tuple(t.shape)}"
+                    )
+                if not np.all(np.isfinite(a)):
+                    raise ModelFileError(f"weight {k!r} contains NaN or infinite values")
+                t.copy_(torch.as_tensor(a, dtype=t.dtype))
+
+    def layers(self) -> list[tuple[FloatArray, FloatArray]]:
+        """[(W (in, out), b (out,)) float64] for every layer, the output layer last."""
+        out = []
+        for lin in [*self.hidden_layers, self.output]:
+            w = lin.weight.detach().cpu().to(torch.float64).numpy().T.copy()
+            b = lin.bias.detach().cpu().to(torch.float64).numpy().copy()
+            out.append((w, b))
+        return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Fast NumPy inference
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Layers:
+    """The weights of one precision: hidden (W (in, out), b (out,)) and the output layer."""
+
+    w: list[NDArray[Any]]
+    b: list[NDArray[Any]]
+    w_out: NDArray[Any]  # (H_L,)
+    b_out: float
+    dtype: np.dtype[Any]
+    phi0: float = 0.0  # φ(0) through this precision's batch path
+
+
+class NumpyLyapunov:
+    """V and ∇V of a :class:`LyapunovNet` in hand-written NumPy (forward + input-gradient pass).
+
+    :meth:`single` evaluates one state with preallocated float64 buffers (tens of µs; not
+    thread-safe: use one instance per thread); :meth:`batch` evaluates (B, d) states in chunks
+    of ``chunk`` rows of matrix multiplies, in float64 or float32.
+    """
+
+    def __init__(self, net: LyapunovNet, chunk: int = 2048) -> None:
+        layers = net.layers()
+        self.goal = net.goal.detach().cpu().to(torch.float64).numpy().copy()
+        self.scale = float(net.scale)
+        self.inv_scale = 1.0 / self.scale
+        self.dimension = int(self.goal.size)
+        self.chunk = int(chunk)
+        w_out, b_out = layers[-1]
+        self._layers: dict[str, _Layers] = {}
+        for name in ("float64", "float32"):
+            dt = np.dtype(name)
+            lay = _Layers(
+                [np.ascontiguousarray(w, dt) for w, _ in layers[:-1]],
+                [b.astype(dt) for _, b in layers[:-1]],
+                np.ascontiguousarray(w_out[:, 0], dt),
+                float(b_out[0]),
+                dt,
+            )
+            phi, _ = self._chunk(np.zeros((1, self.dimension), dt), lay, False, None)
+            lay.phi0 = float(phi[0])
+            self._layers[name] = lay
+        widths = [w.shape[1] for w, _ in layers[:-1]]
+        # Single-state buffers (float64).
+        self._u = np.zeros(self.dimension)
+        self._h = [np.zeros(n) for n in widths]
+        self._g = [np.zeros(n) for n in widths]
+        self._gin = np.zeros(self.dimension)
+        self._phi0_single = self._single_phi(np.zeros(self.dimension))
+
+    # -- one state -------------------------------------------------------------------------------
+    def _single_phi(self, u: FloatArray) -> float:
+        lay = self._layers["float64"]
+        h_prev = u
+        for w, b, h in zip(lay.w, lay.b, self._h, strict=True):
+            np.dot(h_prev, w, out=h)
+            h += b
+            np.tanh(h, out=h)
+            h_prev = h
+        return float(np.dot(h_prev, lay.w_out)) + lay.b_out
+
+    def single(self, x: FloatArray) -> tuple[float, FloatArray]:
+        """V and ∇V (d,) in 1/m at one position x (d,) m, float64.
+
+        The returned gradient is a fresh array; the work buffers are reused between calls.
+        """
+        u = self._u
+        np.subtract(x, self.goal, out=u)
+        u *= self.inv_scale
+        phi = self._single_phi(u)
+        lay = self._layers["float64"]
+        ws, hs, gs = lay.w, self._h, self._g
+        n = len(ws)
+        g = gs[n - 1]
+        np.multiply(hs[n - 1], hs[n - 1], out=g)
+        np.subtract(1.0, g, out=g)
+        g *= lay.w_out
+        for k in range(n - 1, 0, -1):
+            gk = gs[k - 1]
+            np.dot(ws[k], g, out=gk)  # (H_{k-1}, H_k) @ (H_k,)
+            t = hs[k - 1]
+            np.multiply(t, t, out=t)  # the activation is not needed any more
+            np.subtract(1.0, t, out=t)
+            gk *= t
+            g = gk
+        grad = np.dot(ws[0], g, out=self._gin)  # (d,)
+        r = math.sqrt(float(np.dot(u, u)))
+        if r > 0.0:
+            grad = (grad + u * (1.0 / r)) * self.inv_scale
+            return phi - self._phi0_single + r, grad
+        return 0.0, grad * self.inv_scale
+
+    # -- batches ---------------------------------------------------------------------------------
+    @staticmethod
+    def _chunk(
+        u: NDArray[Any], lay: _Layers, gradient: bool, bufs: list[NDArray[Any]] | None
+    ) -> tuple[NDArray[Any], NDArray[Any] | None]:
+        """φ(u) (C,) and ∂φ/∂u (C, d) (None without ``gradient``) for u (C, d)."""
+        c = u.shape[0]
+        one = lay.dtype.type(1.0)
+        hs = []
+        h_prev = u
+        for k, (w, b) in enumerate(zip(lay.w, lay.b, strict=True)):
+            h = np.matmul(h_prev, w) if bufs is None else np.matmul(h_prev, w, out=bufs[k][:c])
+            h += b
+            np.tanh(h, out=h)
+            hs.append(h)
+            h_prev = h
+        phi = h_prev @ lay.w_out + lay.dtype.type(lay.b_out)  # (C,)
+        if not gradient:
+            return phi, None
+        g = hs[-1]
+        np.multiply(g, g, out=g)
+        np.subtract(one, g, out=g)
+        g *= lay.w_out
+        for k in range(len(lay.w) - 1, 0, -1):
+            t = hs[k - 1]
+            gk = np.matmul(g, lay.w[k].T)  # (C, H_{k-1})
+            np.multiply(t, t, out=t)
+            np.subtract(one, t, out=t)
+            gk *= t
+            g = gk
+        return phi, g @ lay.w[0].T  # (C, d)
+
+    def batch(
+        self,
+        x: ArrayLike,
+        gradient: bool = True,
+        precision: str = "float64",
+        workers: int | None = None,
+    ) -> tuple[NDArray[Any], NDArray[Any] | None]:
+        """V (B,) and ∇V (B, d) in 1/m (None without ``gradient``) at positions x (B, d) m.
+
+        ``precision`` "float64" (default) or "float32" (several times faster; for field plots).
+        ``workers``: threads that share a large batch (default: up to 4 of the CPUs available,
+        for batches of at least 8 chunks); while they run, BLAS is limited to one thread each
+        (threadpoolctl), process-wide.
+        """
+        lay = self._layers.get(precision)
+        if lay is None:
+            raise ValueError(f"precision must be 'float64' or 'float32', got {precision!r}")
+        xx = np.asarray(x, dtype=np.float64)
+        if xx.ndim != 2 or xx.shape[1] != self.dimension:
+            raise ValueError(f"expected positions (B, {self.dimension}), got {xx.shape}")
+        n = xx.shape[0]
+        values = np.empty(n, dtype=lay.dtype)
+        grads = np.empty((n, self.dimension), dtype=lay.dtype) if gradient else None
+        if workers is None:
+            workers = _default_workers() if n >= 8 * self.chunk else 1
+        workers = max(1, min(int(workers), n // self.chunk))
+        if workers == 1:
+            self._run(xx, 0, n, values, grads, lay)
+            return values, grads
+        from threadpoolctl import threadpool_limits
+
+        bounds = np.linspace(0, n, workers + 1).astype(int)
+        with threadpool_limits(1, user_api="blas"):
+            jobs = [
+                _thread_pool(workers).submit(self._run, xx, lo, hi, values, grads, lay)
+                for lo, hi in itertools.pairwise(bounds)
+            ]
+            for job in jobs:
+                job.result()
+        return values, grads
+
+    def _run(
+        self,
+        xx: FloatArray,
+        lo: int,
+        hi: int,
+        values: NDArray[Any],
+        grads: NDArray[Any] | None,
+        lay: _Layers,
+    ) -> None:
+        """Fill values[lo:hi] (and grads[lo:hi]) chunk by chunk with this call's own buffers."""
+        dt = lay.dtype
+        c = min(self.chunk, max(hi - lo, 1))
+        bufs = [np.empty((c, w.shape[1]), dtype=dt) for w in lay.w]
+        phi0 = dt.type(lay.phi0)
+        inv = dt.type(self.inv_scale)
+        for i in range(lo, hi, c):
+            j = min(i + c, hi)
+            u = ((xx[i:j] - self.goal) * self.inv_scale).astype(dt, copy=False)
+            phi, g = self._chunk(u, lay, grads is not None, bufs)
+            r = np.sqrt(np.einsum("ij,ij->i", u, u))  # (C,)
+            v = phi - phi0 + r
+            v[r == 0] = 0.0
+            values[i:j] = v
+            if grads is not None and g is not None:
+                g += u / np.maximum(r, _TINY)[:, None]
+                g *= inv
+                grads[i:j] = g
+
+
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
+def _thread_pool(workers: int) -> ThreadPoolExecutor:
+    pool = _POOLS.get(workers)
+    if pool is None:
+        pool = _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="lyapunov")
+    return pool
+
+
+def _default_workers() -> int:
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        n = os.cpu_count() or 1
+    return max(1, min(4, n))
+
+
+def _unit(grad: NDArray[Any]) -> NDArray[Any]:
+    """−grad / ‖grad‖ row-wise (B, d); 0 where the gradient vanishes."""
+    n = np.sqrt(np.einsum("ij,ij->i", grad, grad))[:, None]
+    return np.divide(-grad, n, out=np.zeros_like(grad), where=n > 0)
+
+
+# ---------------------------------------------------------------------------------------------
+# The policy
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class TrainingState:
+    """What :func:`fit_lyapunov` needs to continue a run exactly where it stopped.
+
+    The multipliers belong to the training pairs of one dataset (``fingerprint``); resuming on
+    other data keeps only the weights.
+    """
+
+    epoch: int  # epochs trained so far (all calls)
+    mu: float  # augmented-Lagrangian penalty
+    lambda_positivity: FloatArray  # (P,) multipliers of V(x_n) > 0
+    lambda_decrease: FloatArray  # (P,) multipliers of V(x_{n+1}) <= (1 − ε) V(x_n)
+    last_violation: float  # max constraint violation at the last μ update
+    weights: dict[str, FloatArray]  # the last iterate (the policy holds the best feasible one)
+    adam: dict[str, FloatArray]  # Adam moments, keyed "exp_avg.i" / "exp_avg_sq.i"
+    adam_step: int  # Adam's step count
+    fingerprint: str  # sha256 of the training data
+    elapsed: float = 0.0  # s of training wall time so far (all calls)
+
+
+class LyapunovPolicy(Policy):
+    """π(x) = −∇V/‖∇V‖ · speed(x) for a learned :class:`LyapunovNet` (module docstring).
+
+    ``policy(x)`` (B, d) or (d,) returns velocities in m/s, ``policy.value(x)`` returns V.
+    ``direction``, ``value_and_gradient`` and ``query`` are the raw NumPy kernels.
+    """
+
+    kind = "lyapunov"
+
+    def __init__(
+        self,
+        net: LyapunovNet,
+        speed: SpeedProfile,
+        settings: LyapunovSettings | None = None,
+        training_state: TrainingState | None = None,
+        info: dict[str, Any] | None = None,
+    ) -> None:
+        self.net = copy.deepcopy(net).to(torch.float64).eval().requires_grad_(False)
+        self.goal = self.net.goal.numpy().copy()
+        self.speed = speed
+        self.settings = settings if settings is not None else LyapunovSettings()
+        self.training_state = training_state
+        self.info = dict(info or {})
+        self.kernel = NumpyLyapunov(self.net)
+
+    @property
+    def scale(self) -> float:
+        """s, the normalisation length (m)."""
+        return self.net.scale
+
+    # -- kernels ----------------------------------------------------------------------------------
+    def value_and_gradient(
+        self, x: ArrayLike, precision: str = "float64"
+    ) -> tuple[FloatArray, FloatArray]:
+        """V (B,) and ∇V (B, d) in 1/m at positions x (B, d) m (or a float and (d,) for (d,))."""
+        arr = np.asarray(x, dtype=np.float64)
+        if arr.ndim == 1 and arr.shape[0] == self.dimension:
+            v, g = self.kernel.single(arr)
+            return np.float64(v), g.copy()  # type: ignore[return-value]
+        v_b, g_b = self.kernel.batch(arr, True, precision)
+        assert g_b is not None
+        return v_b, g_b
+
+    def direction(self, x: ArrayLike, precision: str = "float64") -> FloatArray:
+        """Unit directions −∇V/‖∇V‖ (B, d) at positions x (B, d); 0 where ∇V = 0."""
+        arr = np.asarray(x, dtype=np.float64)
+        if arr.ndim == 1:
+            d, _ = self.query(arr)
+            return d
+        _, g = self.kernel.batch(arr, True, precision)
+        assert g is not None
+        return _unit(g)
+
+    def query(self, x: FloatArray) -> tuple[FloatArray, float]:
+        """Direction (d,) and V at one position x (d,) m: the control-loop path."""
+        v, g = self.kernel.single(x)
+        n = math.sqrt(float(np.dot(g, g)))
+        if n > 0.0:
+            return g * (-1.0 / n), v
+        return np.zeros(self.dimension), v
+
+    def _velocity(self, x: FloatArray) -> FloatArray:
+        if x.shape[0] == 1:
+            d, _ = self.query(x[0])
+            direction = d[None, :]
+        else:
+            direction = self.direction(x)
+        return self.speed.apply(direction, x, self.goal)
+
+    def _value(self, x: FloatArray) -> FloatArray:
+        if x.shape[0] == 1:
+            return np.array([self.kernel.single(x[0])[0]])
+        v, _ = self.kernel.batch(x, False)
+        return v
+
+    # -- persistence ------------------------------------------------------------------------------
+    def state(self) -> tuple[dict[str, FloatArray], dict[str, Any]]:
+        tensors: dict[str, FloatArray] = {"goal": self.goal.copy()}
+        tensors.update({f"net.{k}": v for k, v in self.net.arrays().items()})
+        config: dict[str, Any] = {
+            "dimension": self.dimension,
+            "hidden": list(self.net.hidden),
+            "scale": self.scale,
+            "speed": self.speed.to_config(),
+            "settings": settings_dict(self.settings),
+            "info": _jsonable(self.info),
+            "training": None,
+        }
+        ts = self.training_state
+        if ts is not None:
+            tensors["train.lambda_positivity"] = ts.lambda_positivity
+            tensors["train.lambda_decrease"] = ts.lambda_decrease
+            tensors.update({f"train.net.{k}": v for k, v in ts.weights.items()})
+            tensors.update({f"train.adam.{k}": v for k, v in ts.adam.items()})
+            config["training"] = {
+                "epoch": ts.epoch,
+                "mu": ts.mu,
+                "last_violation": ts.last_violation,
+                "adam_step": ts.adam_step,
+                "fingerprint": ts.fingerprint,
+                "elapsed": ts.elapsed,
+            }
+        return tensors, config
+
+    @classmethod
+    def from_state(cls, tensors: dict[str, FloatArray], config: dict[str, Any]) -> Policy:
+        try:
+            d = int(config["dimension"])
+            goal = np.asarray(tensors["goal"], dtype=np.float64)
+            if goal.shape != (d,):
+                raise ModelFileError(f"goal has shape {goal.shape}, the config says {d}D")
+            net = LyapunovNet(goal, float(config["scale"]), config["hidden"])
+            net.load_arrays(
+                {k[4:]: v for k, v in tensors.items() if k.startswith("net.")},
+            )
+            speed = SpeedProfile.from_config(config["speed"])
+            settings = settings_from_dict(LyapunovSettings, config.get("settings", {}))
+            ts = None
+            tcfg = config.get("training")
+            if tcfg is not None:
+                ts = TrainingState(
+                    epoch=int(tcfg["epoch"]),
+                    mu=float(tcfg["mu"]),
+                    lambda_positivity=np.asarray(tensors["train.lambda_positivity"]),
+                    lambda_decrease=np.asarray(tensors["train.lambda_decrease"]),
+                    last_violation=float(tcfg["last_violation"]),
+                    weights={k[10:]: v for k, v in tensors.items() if k.startswith("train.net.")},
+                    adam={k[11:]: v for k, v in tensors.items() if k.startswith("train.adam.")},
+                    adam_step=int(tcfg["adam_step"]),
+                    fingerprint=str(tcfg["fingerprint"]),
+                    elapsed=float(tcfg.get("elapsed", 0.0)),
+                )
+        except TrainingError as exc:
+            raise ModelFileError(f"the lyapunov model config is invalid: {exc}") from None
+        return cls(net, speed, settings, ts, config.get("info", {}))
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float | int | str | bool) or obj is None:
+        return obj
+    return str(obj)
+
+
+# ---------------------------------------------------------------------------------------------
+# Training data
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _PairData:
+    """The training pairs of a dataset, normalised (see :func:`_prepare_pairs`)."""
+
+    u: FloatArray  # (M, d) normalised positions
+    pair_row: NDArray[np.int64]  # (P,) row of x_n (x_{n+1} is the next row)
+    direction: FloatArray  # (P, d) unit demonstrated velocity (0 where dropped)
+    direction_mask: NDArray[np.bool_]  # (P,) pairs in the direction term
+    positivity_mask: NDArray[np.bool_]  # (P,) pairs with V(x_n) > 0
+    decrease_mask: NDArray[np.bool_]  # (P,) pairs with the decrease constraint
+    radius: FloatArray  # (P,) ‖u_n‖
+    offsets: NDArray[np.int64]  # (K,) first row of each demonstration
+    lengths: NDArray[np.int64]  # (K,)
+    counts: dict[str, int] = field(default_factory=dict)
+
+
+def _fingerprint(demos: Demonstrations) -> str:
+    h = hashlib.sha256()
+    for a in (demos.positions, demos.velocities, demos.lengths, demos.goal):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def _extent_box(demos: Demonstrations) -> tuple[FloatArray, FloatArray, Any]:
+    """Lower and upper corners (d,) of the data ∪ goal (∪ scene limits) box, and the scene."""
+    lo = np.minimum(demos.positions.min(axis=0), demos.goal)
+    hi = np.maximum(demos.positions.max(axis=0), demos.goal)
+    scene = None
+    if demos.scene.strip():
+        from .scene import parse_scene
+
+        scene = parse_scene(demos.scene, where="<demonstrations scene>")
+        if scene.dimension == demos.dimension:
+            lo = np.minimum(lo, scene.lower)
+            hi = np.maximum(hi, scene.upper)
+    return lo, hi, scene
+
+
+def _check_demos(demos: Demonstrations, settings: LyapunovSettings, scale: float) -> None:
+    for name, arr in (("positions", demos.positions), ("velocities", demos.velocities)):
+        if not np.all(np.isfinite(arr)):
+            row = int(np.argwhere(~np.isfinite(arr))[0][0])
+            raise DatasetError(f"{name} contain NaN or infinite values (first at row {row})")
+    if demos.positions.shape[0] < 2:
+        raise DatasetError("need at least one demonstration with two points")
+    if math.isfinite(settings.end_tolerance):
+        ends = demos.positions[demos.offsets + demos.lengths - 1]
+        err = np.linalg.norm(ends - demos.goal, axis=1)
+        bad = err > settings.end_tolerance * scale
+        if bad.any():
+            k = int(np.argmax(err))
+            raise DatasetError(
+                f"{int(bad.sum())} demonstration(s) do not end at the goal {demos.goal.tolist()}: "
+                f"demonstration {k} ends {err[k]:.4g} away (allowed: end_tolerance "
+                f"{settings.end_tolerance} × scale {scale:.4g}); fix the data or pass "
+                "end_tolerance=math.inf to train anyway"
+            )
+
+
+def _prepare_pairs(demos: Demonstrations, goal: FloatArray, scale: float) -> _PairData:
+    """Normalise positions and classify the consecutive pairs of every demonstration.
+
+    Dropped (and counted): zero-length velocities from the direction term; pairs that start at
+    the goal from both constraints (V = 0 there); pairs with zero displacement from the decrease
+    constraint (V(x) ≤ (1 − ε) V(x) is impossible).
+    """
+    u = (demos.positions - goal) / scale  # (M, d)
+    offsets, lengths = demos.offsets, demos.lengths
+    last = offsets + lengths - 1
+    mask = np.ones(len(u), dtype=bool)
+    mask[last] = False
+    pair_row = np.flatnonzero(mask).astype(np.int64)
+    vel = demos.velocities[pair_row]
+    speed = np.linalg.norm(vel, axis=1)
+    top = float(speed.max()) if speed.size else 0.0
+    direction_mask = speed > 1e-12 * max(top, _TINY)
+    direction = np.zeros_like(vel)
+    direction[direction_mask] = vel[direction_mask] / speed[direction_mask, None]
+    radius = np.linalg.norm(u[pair_row], axis=1)
+    step = np.linalg.norm(u[pair_row + 1] - u[pair_row], axis=1)
+    positivity_mask = radius > _GOAL_RADIUS
+    decrease_mask = positivity_mask & (step > _GOAL_RADIUS)
+    counts = {
+        "pairs": int(pair_row.size),
+        "dropped_zero_velocity": int((~direction_mask).sum()),
+        "dropped_at_goal": int((~positivity_mask).sum()),
+        "dropped_zero_displacement": int((positivity_mask & ~decrease_mask).sum()),
+    }
+    if not direction_mask.any():
+        raise DatasetError(
+            "no usable training pairs: every demonstrated velocity has zero length "
+            f"({counts['pairs']} pairs)"
+        )
+    return _PairData(
+        u,
+        pair_row,
+        direction,
+        direction_mask,
+        positivity_mask,
+        decrease_mask,
+        radius,
+        offsets,
+        lengths,
+        counts,
+    )
+
+
+def _default_speed(
+    demos: Demonstrations, scene: Any, extent: float, settings: LyapunovSettings
+) -> SpeedProfile:
+    """The scene's profile when there is a scene, else one from the demonstration speeds.
+
+    Without a scene: the top speed is the 90th percentile of the non-zero demonstrated speeds
+    and the taper radius 5% of the demonstrations' extent, with no per-axis limit.
+    """
+    if scene is not None and scene.dimension == demos.dimension:
+        base = SpeedProfile.for_scene(scene.velocity_limit, scene.scale)
+    else:
+        speeds = np.linalg.norm(demos.velocities, axis=1)
+        speeds = speeds[speeds > 0]
+        top = float(np.percentile(speeds, 90)) if speeds.size else 1.0
+        base = SpeedProfile(top, 0.05 * extent, None)
+    return SpeedProfile(
+        settings.max_speed if settings.max_speed is not None else base.max_speed,
+        settings.taper_radius if settings.taper_radius is not None else base.taper_radius,
+        base.velocity_limit,
+    )
+
+
+def _resolve_device(device: str | torch.device) -> torch.device:
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise TrainingError(f"unknown device {device!r} (use 'cpu' or 'cuda'): {exc}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise TrainingError(
+            f"device {device!r} requested but CUDA is not available to this torch "
+            f"({torch.__version__}); train with device='cpu'"
+        )
+    if dev.type not in ("cpu", "cuda"):
+        raise TrainingError(f"unsupported device {device!r} (use 'cpu' or 'cuda')")
+    return dev
+
+
+def _batches(
+    data: _PairData, batch_size: int, rng: np.random.Generator
+) -> Iterator[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]]:
+    """Mini-batches of whole demonstrations in a random order.
+
+    Yields (rows (n_b,) into u, local index of x_n (p_b,) within rows, global pair ids (p_b,)).
+    """
+    order = rng.permutation(data.lengths.size)
+    lengths = data.lengths[order]
+    offsets = data.offsets[order]
+    pair_offsets = data.offsets[order] - order  # demonstration k's pairs start at offset_k − k
+    ends = np.cumsum(lengths)
+    start = 0
+    while start < order.size:
+        base = ends[start - 1] if start > 0 else 0
+        stop = int(np.searchsorted(ends, base + batch_size, side="left")) + 1
+        stop = min(max(stop, start + 1), order.size)
+        sel = slice(start, stop)
+        ln, of, po = lengths[sel], offsets[sel], pair_offsets[sel]
+        local_start = np.concatenate([[0], np.cumsum(ln)[:-1]])
+        rows = np.concatenate([np.arange(o, o + n) for o, n in zip(of, ln, strict=True)])
+        local = np.concatenate(
+            [np.arange(s, s + n - 1) for s, n in zip(local_start, ln, strict=True)]
+        )
+        pairs = np.concatenate([np.arange(p, p + n - 1) for p, n in zip(po, ln, strict=True)])
+        yield rows, local, pairs
+        start = stop
+
+
+# ---------------------------------------------------------------------------------------------
+# Training
+# ---------------------------------------------------------------------------------------------
+
+
+def fit_lyapunov(
+    demos: Demonstrations,
+    settings: LyapunovSettings | None = None,
+    device: str = "cpu",
+    seed: int = 0,
+    progress: bool = True,
+    resume_from: str | Path | LyapunovPolicy | None = None,
+    **overrides: Any,
+) -> TrainResult:
+    """Learn V from ``demos`` (eq. 13) and return the gradient policy in a TrainResult.
+
+    The problem, per training pair n (consecutive points of one demonstration):
+
+        minimise   (1/|D|) Σ_{n∈D} (1 + cos(∇V(x_n), v_n))
+        subject to g⁺_n = m⁺‖u_n‖ − V(x_n) ≤ 0,   g↓_n = V(x_{n+1}) − (1 − ε − m↓) V(x_n) ≤ 0,
+
+    with margins m⁺ = ``positivity_margin`` and m↓ = ``decrease_margin`` so that the checked
+    constraints V(x_n) > 0 and V(x_{n+1}) ≤ (1 − ε) V(x_n) hold with slack. The constraints
+    enter through the augmented Lagrangian of inequality constraints (one multiplier λ ≥ 0 per
+    pair and constraint, penalty μ):
+
+        L = objective + (1/|B|) Σ_n [max(0, λ_n + μ g_n)² − λ_n²] / (2μ)   over a mini-batch B.
+
+    Each epoch runs Adam over mini-batches of whole demonstrations (about ``batch_size``
+    points), then evaluates every constraint on the full training set and updates
+    λ ← max(0, λ + μ g); μ ← min(μ_max, growth·μ) when the largest violation did not shrink
+    below ``violation_shrink`` × its value at the previous update.
+
+    Stopping: ``"converged"`` once the checked constraints hold on every pair and the epoch
+    objective has not improved by more than ``tol`` for ``patience`` epochs; otherwise at the
+    budget (``epochs``, ``time_budget``). The returned policy is the feasible epoch with the
+    lowest objective (``"budget"``), or the last epoch when none was feasible (``"violated"``,
+    with a warning and a line on stderr: such a V is not a Lyapunov function of the data).
+    Violations are recounted in float64 on the returned policy.
+
+    ``seed`` fixes the initial weights and the batch order: on CPU the same seed gives
+    bit-identical results, unless ``time_budget`` stops the run. ``resume_from`` (a policy or
+    a model file) continues from its weights; if the file carries the training state of the
+    same data (multipliers, μ, Adam moments, epoch), the run continues exactly where it stopped.
+
+    Bad input raises :class:`DatasetError` (non-finite values, demonstrations that do not end
+    at the goal — see ``end_tolerance`` — or no usable pair); zero-length velocities are dropped
+    from the direction term and counted in ``info``; a non-finite loss raises
+    :class:`TrainingError`; a resumed model of another dimension or goal raises
+    :class:`ModelFileError`.
+    """
+    from .training import TrainResult
+
+    t_start = time.perf_counter()
+    dev = _resolve_device(device)
+
+    resumed: LyapunovPolicy | None = None
+    if resume_from is not None:
+        if isinstance(resume_from, LyapunovPolicy):
+            resumed = resume_from
+        else:
+            loaded = load_policy(resume_from)
+            if not isinstance(loaded, LyapunovPolicy):
+                raise ModelFileError(
+                    f"{resume_from}: a {loaded.kind!r} model cannot be resumed as a Lyapunov model"
+                )
+            resumed = loaded
+        if resumed.dimension != demos.dimension:
+            raise ModelFileError(
+                f"the resumed model is {resumed.dimension}D but the demonstrations are "
+                f"{demos.dimension}D"
+            )
+        if not np.allclose(resumed.goal, demos.goal, rtol=0, atol=1e-9 * resumed.scale):
+            raise ModelFileError(
+                f"the resumed model's goal {resumed.goal.tolist()} differs from the "
+                f"demonstrations' goal {demos.goal.tolist()}"
+            )
+    base = settings if settings is not None else (resumed.settings if resumed else None)
+    s = _settings_with(base, overrides)
+
+    lo, hi, scene = _extent_box(demos)
+    extent = float(np.max(hi - lo))
+    if resumed is not None:
+        if s.hidden is not None and tuple(s.hidden) != tuple(resumed.net.hidden):
+            raise ModelFileError(
+                f"hidden={s.hidden} does not match the resumed model's {resumed.net.hidden}"
+            )
+        scale = resumed.scale
+    else:
+        scale = extent if extent > 0 else 1.0
+    _check_demos(demos, s, scale)
+    data = _prepare_pairs(demos, demos.goal, scale)
+    speed = resumed.speed if resumed is not None else _default_speed(demos, scene, extent, s)
+    fingerprint = _fingerprint(demos)
+
+    dtype = torch.float32 if s.dtype == "float32" else torch.float64
+    hidden = (
+        resumed.net.hidden if resumed is not None else (s.hidden or default_hidden(demos.dimension))
+    )
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        net = LyapunovNet(demos.goal, scale, hidden, dtype=dtype)
+    n_pairs = data.pair_row.size
+    lam_pos = torch.zeros(n_pairs, dtype=dtype)
+    lam_dec = torch.zeros(n_pairs, dtype=dtype)
+    mu = s.mu_init
+    last_violation = math.inf
+    epoch0 = 0
+    elapsed0 = 0.0
+    optimizer_state: TrainingState | None = None
+    info: dict[str, Any] = dict(data.counts)
+    info.update(seed=seed, device=str(dev), scale=scale, resumed=resumed is not None)
+    if resumed is not None:
+        ts = resumed.training_state
+        if ts is not None and ts.fingerprint == fingerprint and ts.lambda_decrease.size == n_pairs:
+            net.load_arrays(ts.weights)
+            lam_pos = torch.as_tensor(ts.lambda_positivity, dtype=dtype)
+            lam_dec = torch.as_tensor(ts.lambda_decrease, dtype=dtype)
+            mu, last_violation, epoch0, elapsed0 = ts.mu, ts.last_violation, ts.epoch, ts.elapsed
+            optimizer_state = ts
+            info["resume"] = "full training state (same data)"
+        else:
+            net.load_arrays(resumed.net.arrays())
+            info["resume"] = "weights only (no training state for these data)"
+    net = net.to(dev)
+    lam_pos, lam_dec = lam_pos.to(dev), lam_dec.to(dev)
+
+    optimizer = torch.optim.Adam(net.parameters(), lr=s.lr)
+    if optimizer_state is not None and optimizer_state.adam:
+        params = list(net.parameters())
+        try:
+            state = {
+                i: {
+                    "step": torch.tensor(float(optimizer_state.adam_step)),
+                    "exp_avg": torch.as_tensor(
+                        optimizer_state.adam[f"exp_avg.{i}"], dtype=dtype
+                    ).to(dev),
+                    "exp_avg_sq": torch.as_tensor(
+                        optimizer_state.adam[f"exp_avg_sq.{i}"], dtype=dtype
+                    ).to(dev),
+                }
+                for i in range(len(params))
+            }
+        except KeyError as exc:
+            raise ModelFileError(f"the training state lacks Adam moment {exc}") from None
+        sd = optimizer.state_dict()
+        sd["state"] = state
+        optimizer.load_state_dict(sd)
+
+    # Data on the device.
+    u_all = torch.as_tensor(data.u, dtype=dtype, device=dev)
+    pair_row = torch.as_tensor(data.pair_row, device=dev)
+    vdir = torch.as_tensor(data.direction, dtype=dtype, device=dev)
+    m_dir = torch.as_tensor(data.direction_mask, device=dev)
+    m_pos = torch.as_tensor(data.positivity_mask, device=dev)
+    m_dec = torch.as_tensor(data.decrease_mask, device=dev)
+    radius = torch.as_tensor(data.radius, dtype=dtype, device=dev)
+    keep = 1.0 - s.epsilon - s.decrease_margin
+
+    def evaluate() -> tuple[torch.Tensor, torch.Tensor, int, int]:
+        """Training constraints (2, P) on the full set and the checked violation counts."""
+        with torch.no_grad():
+            step = 65536
+            v = torch.cat(
+                [_phi_value(net, u_all[i : i + step]) for i in range(0, len(u_all), step)]
+            )
+            vn, vn1 = v[pair_row], v[pair_row + 1]
+            g_pos = torch.where(m_pos, s.positivity_margin * radius - vn, 0.0)
+            g_dec = torch.where(m_dec, vn1 - keep * vn, 0.0)
+            n_pos = int((m_pos & (vn <= 0)).sum())
+            n_dec = int((m_dec & (vn1 > (1.0 - s.epsilon) * vn)).sum())
+            return g_pos, g_dec, n_pos, n_dec
+
+    history: list[dict[str, float]] = []
+    best: dict[str, Any] | None = None  # the feasible epoch with the lowest objective
+    best_tracked = math.inf  # objective level that counts for convergence
+    since_improvement = 0
+    time_to_feasible: float | None = None
+    stop_reason = "epochs"
+    status_epoch = epoch0
+
+    from tqdm import tqdm
+
+    threads_before = torch.get_num_threads()
+    if s.threads is not None:
+        torch.set_num_threads(s.threads)
+    bar = tqdm(
+        total=s.epochs,
+        desc="lyapunov",
+        unit="epoch",
+        disable=not progress,
+        file=sys.stderr,
+        dynamic_ncols=True,
+        leave=False,
+    )
+    try:
+        for it in range(s.epochs):
+            epoch = epoch0 + it
+            net.train()
+            rng = np.random.default_rng([seed, epoch])
+            loss_sum = obj_sum = 0.0
+            obj_weight = 0
+            for rows_np, local_np, pairs_np in _batches(data, s.batch_size, rng):
+                rows = torch.as_tensor(rows_np, device=dev)
+                local = torch.as_tensor(local_np, device=dev)
+                pairs = torch.as_tensor(pairs_np, device=dev)
+                v, grad = net.value_and_gradient_normalised(u_all[rows])
+                vn, vn1, gn = v[local], v[local + 1], grad[local]
+                md = m_dir[pairs]
+                cos = (gn * vdir[pairs]).sum(-1) / torch.linalg.vector_norm(gn, dim=-1).clamp_min(
+                    1e-12
+                )
+                n_dir = md.sum().clamp_min(1)
+                objective = ((1.0 + cos) * md).sum() / n_dir
+                g_pos = s.positivity_margin * radius[pairs] - vn
+                g_dec = vn1 - keep * vn
+                lp, ld = lam_pos[pairs], lam_dec[pairs]
+                psi_pos = (torch.relu(lp + mu * g_pos) ** 2 - lp**2) * m_pos[pairs]
+                psi_dec = (torch.relu(ld + mu * g_dec) ** 2 - ld**2) * m_dec[pairs]
+                penalty = (psi_pos.sum() + psi_dec.sum()) / (2.0 * mu * pairs.numel())
+                loss = objective + penalty
+                if not bool(torch.isfinite(loss)):
+                    obj_v, pen_v = float(objective.detach()), float(penalty.detach())
+                    raise TrainingError(
+                        f"the training loss became {float(loss.detach())} at epoch {epoch + 1} "
+                        f"(objective {obj_v}, penalty {pen_v}, μ {mu:.3g}); lower lr or check "
+                        "the data"
+                    )
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                loss_sum += float(loss.detach()) * pairs.numel()
+                obj_sum += float(objective.detach()) * int(md.sum())
+                obj_weight += int(md.sum())
+
+            # Full-set constraint check and the augmented-Lagrangian update.
+            net.eval()
+            g_pos_all, g_dec_all, n_viol_pos, n_viol_dec = evaluate()
+            lam_pos = torch.clamp(lam_pos + mu * g_pos_all, min=0.0)
+            lam_dec = torch.clamp(lam_dec + mu * g_dec_all, min=0.0)
+            max_violation = max(float(g_pos_all.max()), float(g_dec_all.max()), 0.0)
+            if max_violation > s.violation_shrink * last_violation:
+                mu = min(s.mu_max, mu * s.mu_growth)
+            last_violation = max_violation
+
+            objective_epoch = obj_sum / max(obj_weight, 1)
+            elapsed = time.perf_counter() - t_start
+            feasible = n_viol_pos == 0 and n_viol_dec == 0
+            row = {
+                "epoch": float(epoch + 1),
+                "loss": loss_sum / max(n_pairs, 1),
+                "objective": objective_epoch,
+                "violations_positivity": float(n_viol_pos),
+                "violations_decrease": float(n_viol_dec),
+                "max_violation": max_violation,
+                "mu": float(mu),
+                "time": elapsed,
+            }
+            history.append(row)
+            bar.update(1)
+            bar.set_postfix(
+                loss=f"{row['loss']:.4f}",
+                obj=f"{objective_epoch:.4f}",
+                viol=f"{n_viol_pos}+{n_viol_dec}",
+                mu=f"{mu:.3g}",
+            )
+            status_epoch = epoch + 1
+            if feasible:
+                if time_to_feasible is None:
+                    time_to_feasible = elapsed
+                    info["first_feasible_epoch"] = epoch + 1
+                if best is None or objective_epoch < best["objective"]:
+                    best = {
+                        "objective": objective_epoch,
+                        "epoch": epoch + 1,
+                        "weights": net.arrays(),
+                    }
+                if objective_epoch < best_tracked - s.tol:
+                    best_tracked = objective_epoch
+                    since_improvement = 0
+                else:
+                    since_improvement += 1
+                if since_improvement >= s.patience:
+                    stop_reason = "converged"
+                    break
+            if s.time_budget is not None and elapsed >= s.time_budget:
+                stop_reason = "time"
+                break
+    finally:
+        bar.close()
+        torch.set_num_threads(threads_before)
+
+    # The training state (last iterate) for resuming.
+    last_weights = net.arrays()
+    opt_state = optimizer.state_dict()["state"]
+    adam: dict[str, FloatArray] = {}
+    adam_step = 0
+    for i, st in opt_state.items():
+        adam[f"exp_avg.{i}"] = st["exp_avg"].detach().cpu().to(torch.float64).numpy()
+        adam[f"exp_avg_sq.{i}"] = st["exp_avg_sq"].detach().cpu().to(torch.float64).numpy()
+        adam_step = int(float(st["step"]))
+    wall = time.perf_counter() - t_start
+    training_state = TrainingState(
+        epoch=status_epoch,
+        mu=float(mu),
+        lambda_positivity=lam_pos.detach().cpu().to(torch.float64).numpy(),
+        lambda_decrease=lam_dec.detach().cpu().to(torch.float64).numpy(),
+        last_violation=float(last_violation),
+        weights=last_weights,
+        adam=adam,
+        adam_step=adam_step,
+        fingerprint=fingerprint,
+        elapsed=elapsed0 + wall,
+    )
+
+    out_net = LyapunovNet(demos.goal, scale, hidden, dtype=torch.float64)
+    out_net.load_arrays(best["weights"] if best is not None else last_weights)
+    info.update(
+        epochs=status_epoch - epoch0,
+        total_epochs=status_epoch,
+        stop_reason=stop_reason,
+        best_epoch=best["epoch"] if best is not None else None,
+        time_to_feasible=time_to_feasible,
+        mu=float(mu),
+    )
+    policy = LyapunovPolicy(out_net, speed, s, training_state, {})
+    violations = count_violations(policy, demos, s.epsilon)
+    feasible_final = violations["positivity"] == 0 and violations["decrease"] == 0
+    if not feasible_final:
+        status = "violated"
+    elif stop_reason == "converged":
+        status = "converged"
+    else:
+        status = "budget"
+    info["status"] = status
+    policy.info = {
+        "status": status,
+        "violations": violations,
+        "epochs": status_epoch,
+        "n_pairs": n_pairs,
+        "seed": seed,
+    }
+    if status == "violated":
+        msg = (
+            f"Lyapunov training ended ({stop_reason}) with {violations['positivity']} positivity "
+            f"and {violations['decrease']} decrease violations on {n_pairs} training pairs: the "
+            "learned V is NOT a valid Lyapunov function of the data (raise epochs/time_budget)"
+        )
+        print(f"lyapunov-policy: WARNING: {msg}", file=sys.stderr)
+        warnings.warn(msg, RuntimeWarning, stacklevel=2)
+    return TrainResult(policy, status, history, violations, wall, info)
+
+
+def _phi_value(net: LyapunovNet, u: torch.Tensor) -> torch.Tensor:
+    """V (B,) at normalised positions u (B, d) without the gradient pass."""
+    r = torch.linalg.vector_norm(u, dim=-1)
+    v = net.phi(u) - net.phi(torch.zeros_like(u[:1])) + r
+    return torch.where(r > 0, v, torch.zeros_like(v))
+
+
+def count_violations(
+    policy: LyapunovPolicy, demos: Demonstrations, epsilon: float | None = None
+) -> dict[str, int]:
+    """Checked constraints of eq. 13 on every training pair of ``demos``, in float64.
+
+    Returns ``{"positivity": #(V(x_n) <= 0), "decrease": #(V(x_{n+1}) > (1 − ε) V(x_n)),
+    "pairs": P}``, over the pairs that carry each constraint (see :func:`_prepare_pairs`).
+    """
+    eps = policy.settings.epsilon if epsilon is None else epsilon
+    data = _prepare_pairs(demos, policy.goal, policy.scale)
+    v, _ = policy.kernel.batch(demos.positions, gradient=False)
+    vn, vn1 = v[data.pair_row], v[data.pair_row + 1]
+    return {
+        "positivity": int(np.sum(data.positivity_mask & (vn <= 0))),
+        "decrease": int(np.sum(data.decrease_mask & (vn1 > (1.0 - eps) * vn))),
+        "pairs": int(data.pair_row.size),
+    }

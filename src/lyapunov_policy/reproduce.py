@@ -1,0 +1,496 @@
+"""``reproduce(scene, outdir)``: the paper's Experiment 1 end to end for one scene.
+
+Stages (each timed, each printed as it runs):
+
+1. demonstrations — collected by trajectory optimization, or reused from ``OUTDIR/demos.npz``
+   when it exists and was made for the same scene text;
+2. split into training and validation trajectories (seeded, by whole trajectories);
+3. the Lyapunov policy and SEDS trained on the training trajectories (reused from
+   ``lyapunov.lp`` / ``seds.lp`` when they exist and were trained on the same data with the same
+   settings, as recorded in ``OUTDIR/state.json``);
+4. both evaluated with and without obstacle avoidance (:func:`evaluation.evaluate`);
+5. figures, ``metrics.json`` and ``report.md``.
+
+``force=True`` redoes every stage. Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .dataset import Demonstrations, load_demonstrations
+from .errors import LyapunovPolicyError
+from .evaluation import EvaluateSettings, Evaluation, evaluate
+from .io import write_text
+from .policy import Policy, load_policy
+from .scene import Scene, load_scene
+from .training import TrainResult, train
+
+METHODS = ("lyapunov", "seds")
+
+
+@dataclass(frozen=True)
+class ReproduceSettings:
+    """Settings of :func:`reproduce` (keyword overrides; unknown keys raise)."""
+
+    validation_fraction: float = 0.2  # share of trajectories held out for validation
+    seed: int = 0  # split, training and evaluation seed
+    workers: int | None = None  # trajectory-optimization processes; None: all CPUs
+    device: str = "cpu"  # torch device for the Lyapunov network ("cpu" or "cuda")
+    methods: tuple[str, ...] = METHODS  # which learners to run
+    lyapunov: dict[str, Any] = field(default_factory=dict)  # overrides for fit_lyapunov
+    seds: dict[str, Any] = field(default_factory=dict)  # overrides for fit_seds
+    evaluation: dict[str, Any] = field(default_factory=dict)  # overrides for EvaluateSettings
+    collect: dict[str, Any] = field(default_factory=dict)  # overrides for collect()
+    field_resolution: int = 150  # grid resolution of the field figures
+
+
+@dataclass
+class ReproduceResult:
+    outdir: Path
+    metrics: dict[str, Any]
+    evaluations: dict[str, Evaluation]
+    files: list[Path]
+
+
+def _sha(*parts: bytes) -> str:
+    h = hashlib.sha256()
+    for p in parts:
+        h.update(p)
+    return h.hexdigest()[:16]
+
+
+def demos_fingerprint(demos: Demonstrations) -> str:
+    return _sha(
+        demos.positions.tobytes(),
+        demos.velocities.tobytes(),
+        demos.lengths.tobytes(),
+        np.float64(demos.dt).tobytes(),
+    )
+
+
+def _say(msg: str, progress: bool) -> None:
+    if progress:
+        print(f"[reproduce] {msg}", flush=True)
+
+
+def _load_state(outdir: Path) -> dict[str, Any]:
+    path = outdir / "state.json"
+    if not path.is_file():
+        return {}
+    try:
+        state = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}  # a damaged state file only means nothing is reused
+    return state if isinstance(state, dict) else {}
+
+
+def _demonstrations(
+    scene: Scene, outdir: Path, s: ReproduceSettings, force: bool, progress: bool
+) -> tuple[Demonstrations, bool]:
+    path = outdir / "demos.npz"
+    if path.is_file() and not force:
+        try:
+            demos = load_demonstrations(path)
+        except LyapunovPolicyError as exc:
+            _say(f"{path} is unreadable ({exc}); collecting again", progress)
+        else:
+            if demos.scene.strip() == scene.source.strip():
+                _say(f"reusing {path} ({demos.n_trajectories} demonstrations)", progress)
+                return demos, True
+            _say(f"{path} was made for another scene; collecting again", progress)
+    from .collect import collect
+
+    _say(f"collecting demonstrations for {scene.name!r}", progress)
+    demos = collect(scene, workers=s.workers, progress=progress, **s.collect)
+    demos.save(path)
+    return demos, False
+
+
+def _train(
+    method: str,
+    train_demos: Demonstrations,
+    outdir: Path,
+    s: ReproduceSettings,
+    state: dict[str, Any],
+    force: bool,
+    progress: bool,
+) -> tuple[Policy, dict[str, Any]]:
+    path = outdir / f"{method}.lp"
+    overrides = dict(s.lyapunov if method == "lyapunov" else s.seds)
+    key = _sha(
+        demos_fingerprint(train_demos).encode(),
+        json.dumps(
+            {"method": method, "seed": s.seed, **overrides}, sort_keys=True, default=str
+        ).encode(),
+    )
+    previous = state.get("models", {}).get(method, {})
+    if path.is_file() and not force and previous.get("key") == key:
+        try:
+            policy = load_policy(path)
+        except LyapunovPolicyError as exc:
+            _say(f"{path} is unreadable ({exc}); training again", progress)
+        else:
+            _say(f"reusing {path} (trained on the same data and settings)", progress)
+            return policy, {**previous, "reused": True}
+    _say(f"training {method} on {train_demos.n_trajectories} trajectories", progress)
+    extra: dict[str, Any] = {"seed": s.seed, "progress": progress}
+    if method == "lyapunov":
+        extra["device"] = s.device
+    result: TrainResult = train(train_demos, method=method, **extra, **overrides)
+    if result.status == "violated":
+        _say(
+            f"WARNING: {method} finished with violated Lyapunov constraints "
+            f"{result.violations}: it is not a valid Lyapunov function on the data",
+            True,
+        )
+    result.policy.save(path)
+    record = {
+        "key": key,
+        "status": result.status,
+        "violations": {k: int(v) for k, v in result.violations.items()},
+        "wall_time_s": result.wall_time,
+        "epochs": len(result.history),
+        "reused": False,
+    }
+    return result.policy, record
+
+
+def reproduce(
+    scene: Scene | str,
+    outdir: str | Path,
+    force: bool = False,
+    progress: bool = True,
+    settings: ReproduceSettings | None = None,
+    **overrides: Any,
+) -> ReproduceResult:
+    """Run the whole experiment for ``scene`` and write everything to ``outdir``."""
+    from .settings import build_settings
+
+    s = build_settings(ReproduceSettings, settings, **overrides)
+    for m in s.methods:
+        if m not in METHODS:
+            raise LyapunovPolicyError(f"unknown method {m!r} (choose from {', '.join(METHODS)})")
+    sc = load_scene(scene) if isinstance(scene, str) else scene
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    times: dict[str, float] = {}
+    state = {} if force else _load_state(out)
+
+    t = time.perf_counter()
+    demos, reused_demos = _demonstrations(sc, out, s, force, progress)
+    times["demonstrations_s"] = time.perf_counter() - t
+    train_demos, val_demos = demos.split(s.validation_fraction, seed=s.seed)
+    _say(
+        f"{demos.n_trajectories} demonstrations: {train_demos.n_trajectories} for training, "
+        f"{val_demos.n_trajectories} for validation",
+        progress,
+    )
+
+    policies: dict[str, Policy] = {}
+    models: dict[str, Any] = {}
+    for method in s.methods:
+        t = time.perf_counter()
+        policies[method], models[method] = _train(
+            method, train_demos, out, s, state, force, progress
+        )
+        times[f"train_{method}_s"] = time.perf_counter() - t
+    write_text(
+        out / "state.json",
+        json.dumps({"demos": demos_fingerprint(demos), "models": models}, indent=2),
+    )
+
+    ev_settings = EvaluateSettings(**{"seed": s.seed, **s.evaluation})
+    evaluations: dict[str, Evaluation] = {}
+    for method, policy in policies.items():
+        for avoid in (False, True):
+            label = f"{method}{'+avoid' if avoid else ''}"
+            t = time.perf_counter()
+            _say(f"evaluating {label}", progress)
+            evaluations[label] = evaluate(policy, sc, val_demos, avoid=avoid, settings=ev_settings)
+            times[f"evaluate_{label}_s"] = time.perf_counter() - t
+            _say(_one_line(evaluations[label]), progress)
+
+    t = time.perf_counter()
+    files = _figures(sc, demos, val_demos, policies, evaluations, out, s)
+    times["figures_s"] = time.perf_counter() - t
+
+    metrics = {
+        "scene": sc.name,
+        "library_version": __version__,
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "machine": f"{platform.machine()}, Python {platform.python_version()}",
+        "demonstrations": {
+            "trajectories": demos.n_trajectories,
+            "training": train_demos.n_trajectories,
+            "validation": val_demos.n_trajectories,
+            "reused": reused_demos,
+            "failed_starts": len(demos.metadata.get("failures", [])),
+            "metadata": {k: v for k, v in demos.metadata.items() if k != "failures"},
+        },
+        "models": models,
+        "results": {label: ev.as_dict() for label, ev in evaluations.items()},
+        "wall_times_s": times,
+        "settings": {
+            "validation_fraction": s.validation_fraction,
+            "seed": s.seed,
+            "device": s.device,
+            "lyapunov": s.lyapunov,
+            "seds": s.seds,
+            "evaluation": ev_settings.__dict__,
+        },
+    }
+    write_text(out / "metrics.json", json.dumps(metrics, indent=2, default=_json_default))
+    files.append(out / "metrics.json")
+    write_text(out / "report.md", render_report(sc, metrics, [f.name for f in files]))
+    files.append(out / "report.md")
+    _say(f"done: {out / 'report.md'}", progress)
+    return ReproduceResult(out, metrics, evaluations, files)
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, tuple):
+        return list(obj)
+    return str(obj)
+
+
+def _one_line(ev: Evaluation) -> str:
+    g = ev.convergence["grid"]
+    c = ev.collisions["grid"]
+    lv = ev.lyapunov["validation_pairs"]
+    mse = ev.prediction.get("median")
+    return (
+        f"  grid: {g['reached']}/{g['runs']} reached, {g['stuck']} stuck, "
+        f"{c['count_below_0']} collided; Lyapunov conditions on validation pairs "
+        f"{100 * lv['both_fraction']:.2f}%; median unit-vector MSE "
+        f"{'n/a' if mse is None else f'{mse:.4g}'}"
+    )
+
+
+def _figures(
+    scene: Scene,
+    demos: Demonstrations,
+    val_demos: Demonstrations,
+    policies: dict[str, Policy],
+    evaluations: dict[str, Evaluation],
+    out: Path,
+    s: ReproduceSettings,
+) -> list[Path]:
+    from .plotting.demos import plot_demonstrations
+    from .plotting.evaluation import mse_boxplot, value_along_trajectories
+    from .plotting.field import plot_field
+    from .plotting.scene import save_figure
+
+    files = [out / "demos.npz"]
+    for method in policies:
+        files.append(out / f"{method}.lp")
+    if scene.dimension == 2:
+        fig, _ = plot_demonstrations(demos, scene, title=f"{scene.name}: demonstrations")
+        save_figure(fig, str(out / "demos.png"))
+        files.append(out / "demos.png")
+        for method, policy in policies.items():
+            ev = evaluations[f"{method}+avoid"]
+            ax = plot_field(
+                policy,
+                scene,
+                avoid=True,
+                rollouts=ev.rollouts["validation"],
+                resolution=s.field_resolution,
+                title=f"{scene.name}: {method} with obstacle avoidance",
+            )
+            save_figure(ax.figure, str(out / f"field_{method}.png"))
+            files.append(out / f"field_{method}.png")
+    errors = {scene.name: {m: evaluations[m].unit_mse for m in policies}}
+    fig, _ = mse_boxplot(errors, title=f"{scene.name}: unit-vector MSE on validation data")
+    save_figure(fig, str(out / "mse_boxplot.png"))
+    files.append(out / "mse_boxplot.png")
+    rollouts = {
+        m: [
+            ("no avoidance", evaluations[m].rollouts["validation"]),
+            ("avoidance", evaluations[f"{m}+avoid"].rollouts["validation"]),
+        ]
+        for m in policies
+    }
+    fig, _ = value_along_trajectories(
+        policies, val_demos, rollouts, title=f"{scene.name}: V normalised by its initial value"
+    )
+    save_figure(fig, str(out / "lyapunov_values.png"))
+    files.append(out / "lyapunov_values.png")
+    return files
+
+
+def _pct(x: float | None) -> str:
+    return "n/a" if x is None or not np.isfinite(x) else f"{100 * x:.2f}%"
+
+
+def _num(x: float | None, fmt: str = ".3g") -> str:
+    return "n/a" if x is None else format(x, fmt)
+
+
+def _verdict(method: str, results: dict[str, Any], model: dict[str, Any]) -> str:
+    plain, avoid = results[method], results[f"{method}+avoid"]
+    ga, gp = avoid["convergence"]["grid"], plain["convergence"]["grid"]
+    va = avoid["convergence"]["validation_starts"]
+    ca = avoid["collisions"]["grid"]
+    lv = plain["lyapunov"]["validation_pairs"]
+    lg = plain["lyapunov"]["grid"]
+    parts = []
+    conv_all = ga["reached"] == ga["runs"] and va["reached"] == va["runs"]
+    parts.append(
+        "converges from every start with avoidance"
+        if conv_all
+        else f"does NOT converge from every start with avoidance ({ga['runs'] - ga['reached']} of "
+        f"{ga['runs']} grid starts and {va['runs'] - va['reached']} of {va['runs']} validation "
+        "starts fail)"
+    )
+    coll = ca["count_below_0"] + avoid["collisions"]["validation_starts"]["count_below_0"]
+    parts.append(
+        "collision-free with avoidance"
+        if coll == 0
+        else f"NOT collision-free with avoidance ({coll} rollouts penetrate an obstacle, worst "
+        f"sd {_num(ca['worst_distance'])} m)"
+    )
+    no_avoid_coll = plain["collisions"]["grid"]["count_below_0"]
+    parts.append(
+        f"without avoidance {gp['reached']}/{gp['runs']} grid rollouts reach the goal and "
+        f"{no_avoid_coll} collide"
+    )
+    if lv["both_fraction"] == 1.0:
+        valid = "a valid Lyapunov function on every validation pair"
+    else:
+        valid = (
+            f"NOT a valid Lyapunov function on {_pct(1 - lv['both_fraction'])} of validation pairs"
+        )
+    valid += f" (and on {_pct(lg['both_fraction'])} of dense-grid points)"
+    parts.append(valid)
+    if model.get("status") == "violated":
+        parts.append("training ended with violated constraints")
+    return f"- **{method}**: " + "; ".join(parts) + "."
+
+
+def render_report(scene: Scene, metrics: dict[str, Any], files: list[str]) -> str:
+    """The Markdown report: metric table, figures, settings, verdicts."""
+    res = metrics["results"]
+    lines = [
+        f"# Experiment report: {scene.name}",
+        "",
+        f"lyapunov-policy {metrics['library_version']}, {metrics['date']}, {metrics['machine']}.",
+        "",
+        f"Scene: {scene.description or scene.name} ({scene.path}); "
+        f"{metrics['demonstrations']['trajectories']} demonstrations "
+        f"({metrics['demonstrations']['training']} training, "
+        f"{metrics['demonstrations']['validation']} validation; "
+        f"{metrics['demonstrations']['failed_starts']} starts failed in trajectory optimization).",
+        "",
+        "## Verdict",
+        "",
+    ]
+    methods = [m for m in METHODS if m in res]
+    for m in methods:
+        lines.append(_verdict(m, res, metrics["models"].get(m, {})))
+    lines += [
+        "",
+        "## Metrics",
+        "",
+        "Convergence: share of rollouts that end within the goal tolerance "
+        "(validation-demonstration starts / dense grid of valid starts). "
+        "Collisions: share of rollouts whose minimum signed distance to an obstacle went "
+        "below 0 (and below d_safe), worst value. Lyapunov: share of "
+        "validation pairs / dense-grid points (one rollout step each) where V > 0 and "
+        "V(x') ≤ (1 − ε)V(x). MSE: unit-vector MSE on validation demonstrations.",
+        "",
+        "| method | avoidance | converged (val) | converged (grid) | stuck (grid) "
+        "| collided < 0 (grid) | below d_safe (grid) | worst sd [m] "
+        "| Lyapunov ok (val pairs) | Lyapunov ok (grid) "
+        "| MSE median | MSE mean |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in res.values():
+        cv, cg = r["convergence"]["validation_starts"], r["convergence"]["grid"]
+        kg = r["collisions"]["grid"]
+        lv, lg = r["lyapunov"]["validation_pairs"], r["lyapunov"]["grid"]
+        p = r["prediction"]
+        lines.append(
+            f"| {r['method']} | {'on' if r['avoid'] else 'off'} | {_pct(cv['fraction'])} "
+            f"| {_pct(cg['fraction'])} ({cg['reached']}/{cg['runs']}) | {cg['stuck']} "
+            f"| {_pct(kg['fraction_below_0'])} | {_pct(kg['fraction_below_d_safe'])} "
+            f"| {_num(kg['worst_distance'])} | {_pct(lv['both_fraction'])} "
+            f"| {_pct(lg['both_fraction'])} | {_num(p.get('median'))} | {_num(p.get('mean'))} |"
+        )
+    lines += [
+        "",
+        "## Training",
+        "",
+        "| method | status | violations | wall time [s] | reused |",
+        "|---|---|---|---|---|",
+    ]
+    for m, rec in metrics["models"].items():
+        lines.append(
+            f"| {m} | {rec.get('status')} | {rec.get('violations')} "
+            f"| {_num(rec.get('wall_time_s'), '.1f')} | {rec.get('reused')} |"
+        )
+    lines += ["", "## Wall times", "", "| stage | seconds |", "|---|---|"]
+    for k, v in metrics["wall_times_s"].items():
+        lines.append(f"| {k.removesuffix('_s')} | {v:.1f} |")
+    lines += ["", "## Figures", ""]
+    captions = {
+        "demos.png": "Demonstrations (red), goal (green), obstacles (grey).",
+        "field_lyapunov.png": "Lyapunov policy: V (colour, contours), streamlines with avoidance.",
+        "field_seds.png": "SEDS: V = ‖x − x*‖² (colour, contours), streamlines with avoidance.",
+        "mse_boxplot.png": "Unit-vector MSE on validation demonstrations (log scale).",
+        "lyapunov_values.png": "V / V(x_0) along validation demonstrations and rollouts.",
+    }
+    for f in files:
+        if f.endswith(".png"):
+            lines += [f"![{f}]({f})", "", captions.get(f, ""), ""]
+    lines += ["## Where it fails", ""]
+    any_fail = False
+    for label, r in res.items():
+        cg = r["convergence"]["grid"]
+        if cg["stuck_starts"]:
+            any_fail = True
+            lines.append(
+                f"- {label}: stuck from {cg['stuck']} grid starts, e.g. {cg['stuck_starts'][:5]}"
+            )
+        kg = r["collisions"]["grid"]
+        if kg["collided_starts"]:
+            any_fail = True
+            lines.append(
+                f"- {label}: collisions from {kg['count_below_0']} grid starts, "
+                f"e.g. {kg['collided_starts'][:5]}"
+            )
+    for m in methods:
+        lv = res[m]["lyapunov"]["validation_pairs"]
+        if lv["decrease_failures"] or lv["positive_failures"]:
+            any_fail = True
+            lines.append(
+                f"- {m}: Lyapunov conditions fail on validation pairs at "
+                f"{(lv['positive_failures'] + lv['decrease_failures'])[:5]}"
+            )
+    if not any_fail:
+        lines.append("- nothing: every check passed.")
+    lines += [
+        "",
+        "## Settings",
+        "",
+        "```json",
+        json.dumps(metrics["settings"], indent=2, default=_json_default),
+        "```",
+        "",
+        "Files: " + ", ".join(f"`{f}`" for f in files) + ".",
+        "",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,432 @@
+"""Obstacle modulation: exact distances, the contact / penetration / far-field guarantees of
+M(x) (paper eq. 15), the multi-obstacle combination, and the policy contract."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from scipy.spatial import ConvexHull as QHull
+
+from lyapunov_policy.errors import GeometryError, SceneError
+from lyapunov_policy.geometry import ConvexHull, TranslationalClearance
+from lyapunov_policy.modulation import (
+    ModulatedPolicy,
+    ModulationSettings,
+    PlanarClearance,
+    avoid,
+    clearance_kernel,
+    modulation_matrix,
+)
+from lyapunov_policy.policy import AttractorPolicy, SpeedProfile, load_policy
+from lyapunov_policy.rollout import rollout
+from lyapunov_policy.scene import Scene, load_scene, parse_scene
+
+BASES = ("normal", "reference")
+ROBOT_2D = "[robot]\nvertices = [[-0.03,-0.03],[0.03,-0.03],[0.03,0.03],[-0.03,0.03]]"
+ROBOT_3D = "[robot]\nbox = { center = [0, 0, 0], size = [0.06, 0.06, 0.06] }"
+
+
+def scene_text(goal, obstacles, dim=2, lower=0.0, upper=1.0, robot=None) -> str:
+    """TOML text of a scene with polygon/polyhedron obstacles given by vertex arrays."""
+    vec = ", ".join
+    lines = [
+        'name = "test"',
+        f"dimension = {dim}",
+        f"goal = [{vec(map(str, goal))}]",
+        f"lower = [{vec([str(lower)] * dim)}]",
+        f"upper = [{vec([str(upper)] * dim)}]",
+        "velocity_limit = 0.5",
+        "safety_distance = 0.01",
+        robot or (ROBOT_2D if dim == 2 else ROBOT_3D),
+    ]
+    for j, v in enumerate(obstacles):
+        pts = ", ".join(f"[{vec(map(str, p))}]" for p in np.asarray(v))
+        lines.append(f'[[obstacles]]\nname = "o{j}"\nvertices = [{pts}]')
+    return "\n".join(lines)
+
+
+def random_scene(rng: np.random.Generator, n_obs: int, dim: int = 2) -> Scene:
+    """Random convex obstacles (they may overlap: concave unions) and a free goal."""
+    for _ in range(200):
+        obstacles = []
+        for _ in range(n_obs):
+            c = rng.uniform(0.15, 0.85, dim)
+            pts = c + rng.uniform(0.05, 0.2) * rng.uniform(-1, 1, (12, dim)) * rng.uniform(
+                0.3, 1.0, dim
+            )
+            obstacles.append(pts[QHull(pts).vertices])
+        try:
+            return parse_scene(scene_text(rng.uniform(0.1, 0.9, dim), obstacles, dim))
+        except SceneError:
+            continue  # goal inside an obstacle: draw again
+    raise AssertionError("could not draw a scene with a free goal")
+
+
+def attractor(scene: Scene) -> AttractorPolicy:
+    return AttractorPolicy(scene.goal, SpeedProfile.for_scene(scene.velocity_limit, scene.scale))
+
+
+def box_scene(dim: int = 2) -> Scene:
+    """One box obstacle [0.4, 0.6]^d, goal at the far corner."""
+    corners = np.array(np.meshgrid(*[[0.4, 0.6]] * dim, indexing="ij")).reshape(dim, -1).T
+    return parse_scene(scene_text([0.9] * dim, [corners], dim))
+
+
+def boundary_points(scene: Scene, j: int, per_edge: int = 7) -> np.ndarray:
+    """Robot positions in contact (sd = 0) with obstacle j: points on the C-space boundary."""
+    clearance = scene.clearance
+    assert clearance is not None
+    c = clearance.minkowski[j]
+    seg = c.vertices[c.simplices]  # (m, 2, 2)
+    t = np.linspace(0.0, 1.0, per_edge)[None, :, None]
+    return (seg[:, :1] + t * (seg[:, 1:] - seg[:, :1])).reshape(-1, 2)
+
+
+# -- distances ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["hallway", "cross"])
+def test_planar_clearance_matches_translational_clearance(name: str) -> None:
+    scene = load_scene(name)
+    x = np.random.default_rng(1).uniform(-0.2, 1.2, (3000, 2))
+    sd, n = PlanarClearance(scene)(x)
+    sd_ref, n_ref = scene.distances(x)
+    assert np.abs(sd - sd_ref).max() < 1e-12
+    assert np.abs(n - n_ref).max() < 1e-8
+    assert np.allclose(np.linalg.norm(n, axis=2), 1.0)
+
+
+def test_planar_clearance_random_polygons_and_rotated_robot() -> None:
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        scene = random_scene(rng, 4)
+        angles = np.sort(rng.uniform(0, 2 * np.pi, 7))
+        radii = rng.uniform(0.02, 0.04, 7)[:, None]
+        robot = ConvexHull.of_points(radii * np.column_stack([np.cos(angles), np.sin(angles)]))
+        x = rng.uniform(-0.1, 1.1, (1000, 2))
+        sd_ref, n_ref = TranslationalClearance(robot, scene.obstacle_hulls)(x)
+        text = scene.source.replace(
+            ROBOT_2D,
+            "[robot]\nvertices = ["
+            + ", ".join(f"[{a}, {b}]" for a, b in robot.vertices.tolist())
+            + "]",
+        )
+        sd, n = PlanarClearance(parse_scene(text))(x)
+        assert np.abs(sd - sd_ref).max() < 1e-12
+        assert np.abs(n - n_ref).max() < 1e-8
+    # single-position path, same numbers
+    pc = PlanarClearance(scene)
+    sd_b, n_b = pc(x[:50])
+    for i, xi in enumerate(x[:50]):
+        one = np.array(pc.single(float(xi[0]), float(xi[1])))
+        assert np.allclose(one[:, 0], sd_b[i], atol=1e-15)
+        assert np.allclose(one[:, 1:], n_b[i], atol=1e-12)
+
+
+def test_planar_clearance_rejects_3d_and_kernel_is_cached() -> None:
+    with pytest.raises(GeometryError, match="2D only"):
+        PlanarClearance(box_scene(3))
+    scene = load_scene("cross")
+    assert clearance_kernel(scene) is clearance_kernel(scene)
+    assert isinstance(clearance_kernel(scene), PlanarClearance)
+    assert isinstance(clearance_kernel(box_scene(3)), TranslationalClearance)
+
+
+# -- guarantees ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("basis", BASES)
+@pytest.mark.parametrize("tail_effect", [False, True])
+def test_contact_has_no_velocity_into_the_obstacle(basis: str, tail_effect: bool) -> None:
+    """At sd = 0 the modulated velocity has no component into the obstacle it touches, for any
+    nominal velocity, with one obstacle and with several (the nearest is applied last)."""
+    rng = np.random.default_rng(3)
+    for scene in (box_scene(), load_scene("hallway"), load_scene("cross")):
+        inner = attractor(scene)
+        m = avoid(inner, scene, basis=basis, tail_effect=tail_effect, respect_velocity_limit=False)
+        for j in range(len(scene.obstacles)):
+            x = boundary_points(scene, j)
+            sd, n = m.distances(x)
+            x = x[np.isclose(sd[:, j], 0.0, atol=1e-12)]  # drop points inside another hull
+            sd, n = m.distances(x)
+            u = rng.normal(size=x.shape)
+            sdm = sd[:, j][:, None]
+            v = m.modulate(x, u)
+            normal_speed = np.einsum("bd,bd->b", v, n[:, j])
+            assert np.all(normal_speed >= -1e-9 * np.linalg.norm(u, axis=1)), (scene.name, j)
+            # and the nominal did push into the obstacle somewhere: the test is not vacuous
+            assert np.any(np.einsum("bd,bd->b", u, n[:, j]) < -0.1)
+            assert np.all(np.abs(sdm) < 1e-12)
+
+
+@pytest.mark.parametrize("basis", BASES)
+def test_single_obstacle_normal_speed_is_lambda_r_times_nominal(basis: str) -> None:
+    """n·(M u) = λ_r n·u = (sd/ρ) n·u whatever the basis (the property behind every guarantee)."""
+    scene = box_scene()
+    m = avoid(attractor(scene), scene, basis=basis, tail_effect=True, respect_velocity_limit=False)
+    rng = np.random.default_rng(4)
+    x = rng.uniform(0.0, 1.0, (500, 2))
+    x = x[scene.min_distance(x) > 0]
+    u = rng.normal(size=x.shape)
+    v = m.modulate(x, u)
+    sd, n = m.distances(x)
+    rho = np.linalg.norm(x - scene.obstacles[0].hull.world_reference, axis=1)
+    un = np.einsum("bd,bd->b", u, n[:, 0])
+    assert np.allclose(np.einsum("bd,bd->b", v, n[:, 0]), sd[:, 0] / rho * un, atol=1e-12)
+
+
+@pytest.mark.parametrize("basis", BASES)
+def test_penetration_pushes_out(basis: str) -> None:
+    """sd < 0: Γ < 1, λ_r < 0, so the normal velocity points out of the obstacle (or, when the
+    nominal already points out, keeps pointing out)."""
+    scene = box_scene()
+    m = avoid(attractor(scene), scene, basis=basis)
+    rng = np.random.default_rng(5)
+    x = rng.uniform(0.36, 0.64, (2000, 2))
+    sd, n = m.distances(x)
+    x = x[sd[:, 0] < -1e-3]
+    sd, n = m.distances(x)
+    assert len(x) > 100
+    assert np.all(m.inverse_gamma(x, sd) > 1.0)  # Γ < 1 inside
+    u = rng.normal(size=x.shape)
+    v = m.modulate(x, u)
+    vn = np.einsum("bd,bd->b", v, n[:, 0])
+    un = np.einsum("bd,bd->b", u, n[:, 0])
+    assert np.all(vn[np.abs(un) > 1e-6] > 0)
+
+
+@pytest.mark.parametrize("basis", BASES)
+def test_robot_started_inside_an_obstacle_leaves_it(basis: str) -> None:
+    for scene in (box_scene(), load_scene("hallway")):
+        m = avoid(attractor(scene), scene, basis=basis)
+        rng = np.random.default_rng(6)
+        x = rng.uniform(0.0, 1.0, (20000, 2))
+        sd = scene.min_distance(x)
+        starts = x[(sd < -0.002) & (sd > -0.02)][:200]
+        assert len(starts) > 50
+        r = rollout(m, scene, starts, steps=300, record=True)
+        assert r.positions is not None
+        final = scene.min_distance(r.positions[:, -1])
+        assert np.all(final > 0.0), scene.name
+        # once out, never back in
+        sd_t = scene.min_distance(r.positions.reshape(-1, 2)).reshape(len(starts), -1)
+        out = np.argmax(sd_t >= 0, axis=1)
+        for i, k in enumerate(out):
+            assert np.all(sd_t[i, k:] >= -1e-12)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_far_away_m_tends_to_identity(dim: int) -> None:
+    """1/Γ = (ρ − sd)/ρ ≤ R/ρ, so ‖M − I‖ ≤ 2/Γ → 0 as the robot moves away."""
+    corners = np.array(np.meshgrid(*[[-0.05, 0.05]] * dim, indexing="ij")).reshape(dim, -1).T
+    scene = parse_scene(scene_text([30.0] * dim, [corners], dim, lower=-50.0, upper=50.0))
+    m = avoid(attractor(scene), scene)
+    direction = np.random.default_rng(7).normal(size=(20, dim))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    errs = []
+    for dist in (0.5, 2.0, 8.0, 32.0):
+        mat = m.matrix(dist * direction)
+        errs.append(np.linalg.norm(mat - np.eye(dim), ord=2, axis=(1, 2)).max())
+        bound = 2 * (0.05 + 0.03) * np.sqrt(dim) / dist
+        assert errs[-1] <= bound + 1e-12
+    assert errs[-1] < 0.02
+    assert all(a > b for a, b in itertools.pairwise(errs))
+
+
+@pytest.mark.parametrize("basis", BASES)
+@pytest.mark.parametrize("dim", [2, 3])
+def test_closed_form_equals_e_d_e_inverse(basis: str, dim: int) -> None:
+    """The closed form used by the policy equals M = E D E⁻¹ built with an explicit tangent
+    basis (2D: r rotated by 90°; 3D: Householder), and M has the eigenpairs (λ_r, r), (λ_e, t)."""
+    scene = box_scene(dim) if dim == 3 else load_scene("cross")
+    m = avoid(
+        attractor(scene),
+        scene,
+        basis=basis,
+        tail_effect=True,
+        guard=False,
+        respect_velocity_limit=False,
+    )
+    rng = np.random.default_rng(8)
+    x = rng.uniform(0.0, 1.0, (300, dim))
+    x = x[scene.min_distance(x) > 0][:100]
+    u = rng.normal(size=x.shape)
+    mat = m.matrix(x)
+    assert np.allclose(np.einsum("bij,bj->bi", mat, u), m.modulate(x, u), atol=1e-12)
+    if len(scene.obstacles) == 1:
+        sd, n = m.distances(x)
+        inv, dirs = m._gamma_and_directions(x, sd)
+        r = n[:, 0] if dirs is None else dirs[:, 0]
+        lam_r = 1.0 - inv[:, 0]
+        assert np.allclose(np.einsum("bij,bj->bi", mat, r), lam_r[:, None] * r, atol=1e-12)
+        t = rng.normal(size=x.shape)
+        t -= np.einsum("bd,bd->b", t, n[:, 0])[:, None] * n[:, 0]  # tangent to the obstacle
+        lam_e = 1.0 + inv[:, 0]
+        assert np.allclose(np.einsum("bij,bj->bi", mat, t), lam_e[:, None] * t, atol=1e-12)
+
+
+def test_3d_tangent_basis_is_orthonormal_and_continuous() -> None:
+    from lyapunov_policy.modulation import _tangent_basis
+
+    rng = np.random.default_rng(9)
+    n = rng.normal(size=(500, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    e = np.concatenate([n[:, :, None], _tangent_basis(n)], axis=2)
+    assert np.allclose(np.einsum("bji,bjk->bik", e, e), np.eye(3), atol=1e-12)
+    # M does not depend on the tangent basis: a rotated basis gives the same matrix
+    mat = modulation_matrix(n[:, None, :], np.full((500, 1), 0.4), np.zeros((500, 1)))
+    closed = 1.4 * np.eye(3) + (0.6 - 1.4) * n[:, :, None] * n[:, None, :]
+    assert np.allclose(mat, closed, atol=1e-12)
+
+
+def test_concave_corner_guard_keeps_every_obstacle_safe() -> None:
+    """In the cross's concave corners two hulls meet. The nearest hull is safe by the ordered
+    product; the guard scales the speed (never turns it) so that the farther one is too: one
+    Euler step from anywhere near the corner keeps both distances positive. Without the guard
+    the reference basis slides into the farther hull."""
+    scene = load_scene("cross")
+    inner = attractor(scene)
+    rng = np.random.default_rng(10)
+    corner = np.array([0.41, 0.59])  # robot touching both bars (upper-left inner corner)
+    x = corner + 10 ** rng.uniform(-6, -2, (4000, 2)) * [-1, 1]  # the free corner quadrant
+    u = rng.normal(size=x.shape)
+    u *= 0.5 / np.linalg.norm(u, axis=1, keepdims=True)
+    sd0 = scene.distances(x)[0]
+    assert np.all(sd0 > 0)
+    for basis in BASES:
+        m = avoid(inner, scene, basis=basis)
+        v = m.modulate(x, u)
+        sd1 = scene.distances(x + 0.01 * v)[0]
+        assert np.all(sd1 > 0), basis
+        assert np.all(sd1 >= 0.8 * sd0), basis  # sd_j shrinks at most by (1 − dt·c/ρ_j)
+        v0 = avoid(inner, scene, basis=basis, guard=False).modulate(x, u)
+        speed, speed0 = np.linalg.norm(v, axis=1), np.linalg.norm(v0, axis=1)
+        cross = v[:, 0] * v0[:, 1] - v[:, 1] * v0[:, 0]
+        assert np.all(np.abs(cross) <= 1e-12 * np.maximum(speed0, 1e-300) ** 2 + 1e-300)
+        assert np.all(speed <= speed0 + 1e-15)
+        assert np.all(np.einsum("bd,bd->b", v, v0) >= 0)
+    unguarded = avoid(inner, scene, basis="reference", guard=False).modulate(x, u)
+    assert np.any(scene.distances(x + 0.01 * unguarded)[0] < 0)
+    # at the corner itself the robot touches both hulls: no motion into either
+    m = avoid(inner, scene, basis="reference")
+    xc = np.repeat(corner[None], 50, axis=0)
+    v_c = m.modulate(xc, rng.normal(size=(50, 2)))
+    _, n_c = m.distances(xc)
+    assert np.all(np.einsum("bjd,bd->bj", n_c, v_c) >= -1e-12)
+
+
+def test_property_random_convex_obstacles_never_penetrated() -> None:
+    """Seeded sweep: a straight-line attractor modulated around random convex obstacles (some
+    overlapping into concave unions) never gets closer than sd = 0 − 1e-9, in 2D and 3D, for
+    both bases; the margin setting keeps that distance instead."""
+    rng = np.random.default_rng(11)
+    hits = 0
+    for trial in range(6):
+        dim = 3 if trial == 5 else 2
+        scene = random_scene(rng, int(rng.integers(2, 7)), dim)
+        x = rng.uniform(0.0, 1.0, (500, dim))
+        starts = x[scene.is_free(x, margin=0.0)][: 60 if dim == 3 else 150]
+        steps = 300 if dim == 2 else 150
+        plain = rollout(attractor(scene), scene, starts, steps=steps, record=False)
+        hits += int(plain.collided().sum())
+        for basis in BASES:
+            m = avoid(attractor(scene), scene, basis=basis)
+            r = rollout(m, scene, starts, steps=steps, record=False)
+            assert r.closest.min() >= -1e-9, (trial, basis, r.closest.min())
+    assert hits > 100  # unmodulated, the same runs do collide: the obstacles are in the way
+    scene = random_scene(np.random.default_rng(12), 5)
+    x = np.random.default_rng(13).uniform(0, 1, (600, 2))
+    starts = x[scene.is_free(x, margin=0.05)][:150]
+    r = rollout(avoid(attractor(scene), scene, margin=0.04), scene, starts, steps=300)
+    assert r.closest.min() >= 0.04 - 1e-9
+
+
+# -- the policy contract --------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("basis", BASES)
+@pytest.mark.parametrize("tail_effect", [False, True])
+def test_batched_equals_per_sample_loop(basis: str, tail_effect: bool) -> None:
+    rng = np.random.default_rng(14)
+    for scene in (load_scene("cross"), random_scene(rng, 6), box_scene(3)):
+        m = avoid(attractor(scene), scene, basis=basis, tail_effect=tail_effect)
+        x = rng.uniform(-0.05, 1.05, (64, scene.dimension))
+        batched = m(x)
+        looped = np.array([m(xi) for xi in x])
+        assert batched.shape == x.shape
+        assert np.allclose(batched, looped, atol=1e-14, rtol=0)
+        assert np.allclose(m.value(x), [m.value(xi) for xi in x])
+
+
+def test_value_goal_passthrough_velocity_limit_and_torch() -> None:
+    import torch
+
+    scene = load_scene("hallway")
+    inner = attractor(scene)
+    m = ModulatedPolicy(inner, scene)
+    x = np.random.default_rng(15).uniform(0, 1, (200, 2))
+    assert np.array_equal(m.value(x), inner.value(x))
+    assert np.array_equal(m.goal, inner.goal)
+    assert m.kind == "modulated" and m.dimension == 2
+    v = m(x)
+    assert np.all(np.abs(v) <= scene.velocity_limit * (1 + 1e-12))
+    fast = avoid(inner, scene, respect_velocity_limit=False)(x)
+    assert np.any(np.abs(fast) > scene.velocity_limit)  # λ_e > 1 speeds up along obstacles
+    assert np.allclose(m(scene.goal), 0.0)  # the goal stays an equilibrium
+    t = torch.tensor(x[:3], dtype=torch.float32)
+    out = m(t)
+    assert isinstance(out, torch.Tensor) and out.dtype == torch.float32 and out.shape == (3, 2)
+    assert np.allclose(out.numpy(), v[:3], atol=1e-6)
+    with pytest.raises(ValueError, match="expected positions"):
+        m(np.zeros((4, 3)))
+
+
+def test_save_load_round_trip(tmp_path) -> None:
+    scene = load_scene("cross")
+    m = avoid(attractor(scene), scene, basis="reference", margin=0.01, tail_effect=True)
+    path = m.save(tmp_path / "mod.lp")
+    back = load_policy(path)
+    assert isinstance(back, ModulatedPolicy)
+    assert back.settings == m.settings
+    assert back.policy.kind == "attractor"
+    assert back.scene.source == scene.source
+    x = np.random.default_rng(16).uniform(0, 1, (100, 2))
+    assert np.array_equal(back(x), m(x))
+    assert np.array_equal(back.value(x), m.value(x))
+    # nested modulation round-trips too
+    nested = avoid(m, load_scene("hallway"))
+    back2 = load_policy(nested.save(tmp_path / "nested.lp"))
+    assert np.array_equal(back2(x), nested(x))
+
+
+def test_settings_are_checked() -> None:
+    scene = load_scene("cross")
+    with pytest.raises(TypeError, match="unknown setting"):
+        avoid(attractor(scene), scene, gain=2.0)
+    with pytest.raises(GeometryError, match="basis"):
+        avoid(attractor(scene), scene, basis="tangent")
+    with pytest.raises(GeometryError, match="margin"):
+        ModulationSettings(margin=-0.1)
+    with pytest.raises(GeometryError, match="max_inverse_gamma"):
+        ModulationSettings(max_inverse_gamma=0.5)
+    with pytest.raises(GeometryError, match="3D"):
+        ModulatedPolicy(attractor(box_scene(3)), scene)
+    with pytest.raises(TypeError, match="wraps a Policy"):
+        ModulatedPolicy(lambda x: x, scene)  # type: ignore[arg-type]
+
+
+def test_coinciding_references_and_no_obstacles_stay_finite() -> None:
+    scene = box_scene()
+    m = avoid(attractor(scene), scene)
+    centre = scene.obstacles[0].hull.world_reference
+    v = m(np.vstack([centre, centre + 1e-13]))
+    assert np.all(np.isfinite(v))
+    inv = m.inverse_gamma(centre[None], m.distances(centre[None])[0])
+    assert inv[0, 0] == m.settings.max_inverse_gamma
+    empty = parse_scene(scene_text([0.9, 0.9], []))
+    inner = attractor(empty)
+    x = np.random.default_rng(17).uniform(0, 1, (10, 2))
+    assert np.allclose(avoid(inner, empty)(x), inner(x))
+    assert np.allclose(avoid(inner, empty).matrix(x), np.eye(2))

@@ -61,7 +61,7 @@ def bench_pair(d, n_vertices, separated, n_queries, repeat):
             ta.setTranslation(x3)
             res.clear()
             coal.distance(ga, ta, gb, tb, req, res)
-            res.normal, res.getNearestPoint1(), res.getNearestPoint2()  # noqa: B018
+            res.normal, res.getNearestPoint1(), res.getNearestPoint2()
 
     def wrapper(n):
         for _ in range(n):
@@ -85,7 +85,10 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--queries", type=int, default=20000)
     args = ap.parse_args()
-    print(f"# bench_geometry  {time.strftime('%Y-%m-%d')}  {platform.processor() or platform.machine()}")
+    print(
+        f"# bench_geometry  {time.strftime('%Y-%m-%d')}  "
+        f"{platform.processor() or platform.machine()}"
+    )
     print("| dim | vertices | case | bare coal µs | wrapper µs | wrapper/bare | batched µs/pair |")
     print("|---|---|---|---|---|---|---|")
     for d in (2, 3):

@@ -96,15 +96,19 @@ def main() -> None:
     d_np, v_np = policy.query(x1)
     assert np.allclose(d_ref, d_np, atol=1e-10) and abs(v_ref - v_np) < 1e-10
 
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # one state: intra-op threads only add synchronisation
+    autograd_us = per_call_us(autograd_single, max(calls // 5, 50))
+    torch.set_num_threads(threads)
     single = {
-        "torch autograd (float64)": per_call_us(autograd_single, max(calls // 5, 50)),
+        "torch autograd (float64, 1 thread)": autograd_us,
         "NumPy query(x): direction + V": per_call_us(lambda: policy.query(x1), calls),
         "policy(x): velocity, (d,) in": per_call_us(lambda: policy(x1), calls),
         "policy.value(x)": per_call_us(lambda: policy.value(x1), calls),
     }
     n = len(xb)
     batch = {
-        "torch autograd (float32)": throughput(autograd_batch, n),
+        f"torch autograd (float32, {threads} threads)": throughput(autograd_batch, n),
         "NumPy V+∇V float64": throughput(lambda: policy.value_and_gradient(xb), n),
         "NumPy V+∇V float32": throughput(
             lambda: policy.value_and_gradient(xb, precision="float32"), n
@@ -119,13 +123,13 @@ def main() -> None:
         f"numpy {np.__version__}; network {d}D hidden {policy.net.hidden}; "
         f"{time.strftime('%Y-%m-%d %H:%M')}"
     )
-    base = single["torch autograd (float64)"]
+    base = single["torch autograd (float64, 1 thread)"]
     print("\n| single state | µs per call | speed-up vs autograd | target |")
     print("|---|---:|---:|---|")
     for name, us in single.items():
         target = "<= 50 µs" if "query" in name else ""
         print(f"| {name} | {us:.1f} | {base / us:.1f}x | {target} |")
-    base_b = batch["torch autograd (float32)"]
+    base_b = batch[f"torch autograd (float32, {threads} threads)"]
     print(f"\n| batched ({n} states) | states/s | speed-up vs autograd | target |")
     print("|---|---:|---:|---|")
     for name, rate in batch.items():

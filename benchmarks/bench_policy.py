@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from lyapunov_policy.geometry import signed_distance
-from lyapunov_policy.modulation import avoid
+from lyapunov_policy.modulation import ModulatedPolicy, avoid, clearance_kernel
 from lyapunov_policy.policy import AttractorPolicy, Policy, SpeedProfile
 from lyapunov_policy.rollout import rollout
 from lyapunov_policy.scene import Scene, parse_scene
@@ -63,8 +63,10 @@ def bench_scene(n_obstacles: int) -> Scene:
     return parse_scene("\n".join(lines), where="<bench>")
 
 
-def make_policy(scene: Scene) -> tuple[Policy, str]:
+def make_policy(scene: Scene, attractor: bool = False) -> tuple[Policy, str]:
     speed = SpeedProfile.for_scene(scene.velocity_limit, scene.scale)
+    if attractor:
+        return AttractorPolicy(scene.goal, speed), "AttractorPolicy"
     try:
         import torch
 
@@ -96,8 +98,8 @@ class NaiveModulated:
         for j in order[::-1]:
             n, g = contacts[j].normal, inv[j]
             un = float(u @ n)
-            lam_r = 1.0 if un >= 0 else 1.0 - g
-            u = (1.0 + g) * u + (lam_r - 1.0 - g) * un * n
+            if un < 0:  # moving away: M_j = I
+                u = (1.0 + g) * u + (1.0 - g - 1.0 - g) * un * n
             speed = max(speed, float(np.linalg.norm(u)))
         scale = 1.0
         for c, g in zip(contacts, inv, strict=True):
@@ -108,15 +110,38 @@ class NaiveModulated:
         return u / max(1.0, float(np.max(np.abs(u) / self.scene.velocity_limit)))
 
 
-def per_call_us(fn: Any, xs: np.ndarray, repeat: int) -> float:
-    """Best-of-``repeat`` mean µs per call of fn(x) over the positions xs (N, d)."""
-    best = np.inf
-    for _ in range(repeat):
+class Timed(Policy):
+    """Wraps a policy and accumulates the wall time spent in its kernels (s)."""
+
+    kind = ""
+
+    def __init__(self, inner: Policy) -> None:
+        self.inner, self.goal, self.seconds = inner, inner.goal, 0.0
+
+    def _velocity(self, x: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()
+        v = self.inner._velocity(x)
+        self.seconds += time.perf_counter() - t0
+        return v
+
+    def _value(self, x: np.ndarray) -> np.ndarray:
+        t0 = time.perf_counter()
+        v = self.inner._value(x)
+        self.seconds += time.perf_counter() - t0
+        return v
+
+
+def per_call_us(fn: Any, xs: np.ndarray, repeat: int) -> tuple[float, float]:
+    """Best-of-``repeat`` mean µs per call of fn(x) over the positions xs (N, d): wall-clock
+    and process CPU time (the latter is robust to other jobs on a shared machine)."""
+    best, best_cpu = np.inf, np.inf
+    for _ in range(repeat):
+        t0, c0 = time.perf_counter(), time.process_time()
         for x in xs:
             fn(x)
         best = min(best, (time.perf_counter() - t0) / len(xs))
-    return best * 1e6
+        best_cpu = min(best_cpu, (time.process_time() - c0) / len(xs))
+    return best * 1e6, best_cpu * 1e6
 
 
 def free_starts(scene: Scene, n: int, seed: int = 0) -> np.ndarray:
@@ -128,14 +153,35 @@ def free_starts(scene: Scene, n: int, seed: int = 0) -> np.ndarray:
     return out[:n]
 
 
+def timed_rollout(policy: Policy, scene: Scene, starts: np.ndarray, **kw: Any) -> dict[str, Any]:
+    """One rollout; wall and CPU seconds, the share spent in the wrapped policy's kernels."""
+    inner = policy.policy if isinstance(policy, ModulatedPolicy) else policy
+    assert isinstance(inner, Timed)
+    inner.seconds = 0.0
+    t0, c0 = time.perf_counter(), time.process_time()
+    r = rollout(policy, scene, starts, **kw)
+    wall = time.perf_counter() - t0
+    return {
+        "wall": wall,
+        "cpu": time.process_time() - c0,
+        "policy": inner.seconds,
+        "summary": r.summary(),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--obstacles", type=int, nargs="+", default=[4, 8])
+    ap.add_argument("--obstacles", type=int, nargs="+", default=[4, 8], help="single-state runs")
+    ap.add_argument("--rollout-obstacles", type=int, nargs="+", default=[6])
     ap.add_argument("--starts", type=int, default=10_000)
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--calls", type=int, default=2000, help="single-state calls per timing")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--basis", default="normal", choices=("normal", "reference"))
+    ap.add_argument(
+        "--attractor", action="store_true", help="use AttractorPolicy even if lyapunov imports"
+    )
+    ap.add_argument("--show", default=None, help="save a picture of the bench scene here (PNG)")
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     args = ap.parse_args()
     if args.quick:
@@ -143,55 +189,103 @@ def main() -> None:
 
     print(f"# bench_policy  {platform.node()}  {platform.processor() or platform.machine()}")
     print(f"# {time.strftime('%Y-%m-%d %H:%M')}, numpy {np.__version__}, basis {args.basis}")
-    rows = []
+    single = []
     for n_obs in args.obstacles:
         scene = bench_scene(n_obs)
-        policy, label = make_policy(scene)
+        policy, label = make_policy(scene, args.attractor)
         mod = avoid(policy, scene, basis=args.basis)
         naive = NaiveModulated(policy, scene)
         xs = free_starts(scene, args.calls, seed=1)
-        # the naive reference computes the same velocities (normal basis)
-        if args.basis == "normal":
+        if args.basis == "normal":  # the naive reference computes the same velocities
             err = max(float(np.abs(naive(x) - mod(x)).max()) for x in xs[:200])
-            # coal's GJK/EPA stops at its tolerance (~1e-6 m); the batched kernel is exact
+            # coal's GJK/EPA stops at its tolerance (~1e-6 m); the NumPy kernel is exact
             assert err < 1e-3, f"naive and fast modulation differ by {err} m/s"
             print(f"# {n_obs} obstacles: naive vs fast velocity, max difference {err:.1e} m/s")
-        us_plain = per_call_us(policy, xs, args.repeat)
-        us_mod = per_call_us(mod, xs, args.repeat)
-        us_naive = per_call_us(naive, xs, max(1, args.repeat - 1))
-
-        starts = free_starts(scene, args.starts, seed=2)
-        t0 = time.perf_counter()
-        r_plain = rollout(policy, scene, starts, steps=args.steps, record=False)
-        t_plain = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        r_mod = rollout(mod, scene, starts, steps=args.steps, record=False)
-        t_mod = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        rollout(mod, scene, starts, steps=args.steps, record=True)
-        t_rec = time.perf_counter() - t0
-        s_plain, s_mod = r_plain.summary(), r_mod.summary()
-        rows.append((n_obs, us_plain, us_mod, us_naive, t_plain, t_mod, t_rec, s_plain, s_mod))
         print(f"# {n_obs} obstacles: policy {label}")
+        big = free_starts(scene, 10_000, seed=3)
+        clearance, planar = scene.clearance, clearance_kernel(scene)
+        assert clearance is not None
+        dist = []
+        for fn in (clearance, planar):
+            t0 = time.perf_counter()
+            for _ in range(args.repeat):
+                fn(big)
+            dist.append((time.perf_counter() - t0) / args.repeat / len(big) * 1e6)
+        single.append(
+            {
+                "n": n_obs,
+                "plain": per_call_us(policy, xs, args.repeat),
+                "mod": per_call_us(mod, xs, args.repeat),
+                "naive": per_call_us(naive, xs, max(1, args.repeat - 1)),
+                "dist": dist,
+            }
+        )
+        if args.show:
+            from lyapunov_policy.plotting.field import plot_field
+            from lyapunov_policy.plotting.scene import new_figure, save_figure
+
+            fig, ax = new_figure(scene)
+            plot_field(policy, scene, ax=ax, avoid=True, basis=args.basis, resolution=80)
+            save_figure(fig, args.show.replace(".png", f"_{n_obs}.png"))
+
+    runs = []
+    for n_obs in args.rollout_obstacles:
+        scene = bench_scene(n_obs)
+        starts = free_starts(scene, args.starts, seed=2)
+        kw: dict[str, Any] = {"steps": args.steps, "record": False}
+        network, label = make_policy(scene, args.attractor)
+        candidates = [(label, network)]
+        if not isinstance(network, AttractorPolicy):
+            candidates.append(("AttractorPolicy", make_policy(scene, True)[0]))
+        for name, inner in candidates:
+            timed = Timed(inner)
+            mod = avoid(timed, scene, basis=args.basis)
+            row = {
+                "n": n_obs,
+                "policy": name.split(" (")[0],
+                "plain": timed_rollout(timed, scene, starts, **kw),
+                "mod": timed_rollout(mod, scene, starts, **kw),
+                "mod_novalue": timed_rollout(mod, scene, starts, **kw, track_value=False),
+            }
+            if name == "AttractorPolicy":
+                row["mod_record"] = timed_rollout(mod, scene, starts, steps=args.steps)
+            runs.append(row)
+            print(f"# rollouts, {n_obs} obstacles, {name}: done")
 
     print()
-    print("## single state (B = 1), µs per control step")
-    print("| obstacles | unmodulated | modulated | naive coal loop | mod / unmod | naive / mod |")
-    print("|---|---|---|---|---|---|")
-    for n_obs, up, um, un, *_ in rows:
-        print(f"| {n_obs} | {up:.1f} | {um:.1f} | {un:.1f} | {um / up:.2f} | {un / um:.1f} |")
-    print()
-    print(f"## rollout of {args.starts} starts × {args.steps} steps (dt = scene's), s")
+    print("## single state (B = 1): µs per control step, wall (CPU)")
     print(
-        "| obstacles | unmodulated | modulated | modulated, record=True | mod / unmod "
-        "| reached / collided / stuck (unmod) | reached / collided / stuck (mod) |"
+        "| obstacles | unmodulated | modulated | naive coal loop | mod / unmod | naive / mod "
+        "| batched distances µs/state: TranslationalClearance / PlanarClearance |"
     )
     print("|---|---|---|---|---|---|---|")
-    for n_obs, _, _, _, tp, tm, tr, sp, sm in rows:
+    for r in single:
+        (pw, pc), (mw, mc), (nw, nc), (dt_, dp) = r["plain"], r["mod"], r["naive"], r["dist"]
         print(
-            f"| {n_obs} | {tp:.2f} | {tm:.2f} | {tr:.2f} | {tm / tp:.2f} "
-            f"| {sp['reached']} / {sp['collided']} / {sp['stuck']} "
-            f"| {sm['reached']} / {sm['collided']} / {sm['stuck']} |"
+            f"| {r['n']} | {pw:.1f} ({pc:.1f}) | {mw:.1f} ({mc:.1f}) | {nw:.1f} ({nc:.1f}) "
+            f"| {mw / pw:.2f} | {nw / mw:.1f} | {dt_:.2f} / {dp:.2f} ({dt_ / dp:.1f}×) |"
+        )
+    print()
+    print(f"## rollout of {args.starts} starts × {args.steps} steps, s wall (CPU; in the policy)")
+    print(
+        "| obstacles | policy | unmodulated | modulated | modulated, no V | modulated, record "
+        "| mod / unmod | reached / collided / stuck: unmod → mod |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+
+    def cell(t: dict[str, Any] | None) -> str:
+        if t is None:
+            return "–"
+        return f"{t['wall']:.1f} ({t['cpu']:.1f}; {t['policy']:.1f})"
+
+    for r in runs:
+        sp, sm = r["plain"]["summary"], r["mod"]["summary"]
+        print(
+            f"| {r['n']} | {r['policy']} | {cell(r['plain'])} | {cell(r['mod'])} "
+            f"| {cell(r['mod_novalue'])} | {cell(r.get('mod_record'))} "
+            f"| {r['mod']['wall'] / r['plain']['wall']:.2f} "
+            f"| {sp['reached']} / {sp['collided']} / {sp['stuck']} → "
+            f"{sm['reached']} / {sm['collided']} / {sm['stuck']} |"
         )
 
 

@@ -5,7 +5,9 @@ For each scene (hallway: every valid start; cross: its ≈2762 valid starts) and
 formulation, runs :func:`lyapunov_policy.collect.collect` on ``--workers`` processes and prints a
 table: starts, IPOPT successes, verified (coal: via points and segment sub-samples ≥ d_safe −
 1e-6), wall time (including the pool start-up), median/p90 IPOPT time and iterations per solve,
-median/p90 time per start (guess + IPOPT + verification) and the smallest verified clearance.
+median/p90 time per start (guess + IPOPT + verification), CPU time per start (load-independent;
+CPU total / workers is what the wall time would be on idle cores) and the smallest verified
+clearance.
 Then the ratios segment / via_points of wall time and median IPOPT time.
 
 Targets: hallway all starts solved and verified; cross ≥ 99.5 % solved and verified in ≤ 90 s
@@ -61,7 +63,7 @@ def main() -> None:
     header = (
         f"{'scene':8s} {'formulation':11s} {'starts':>6s} {'IPOPT ok':>8s} {'verified':>8s} "
         f"{'wall s':>7s} {'IPOPT ms med/p90':>16s} {'iter med/p90':>12s} "
-        f"{'per start ms med/p90':>20s} {'min sd mm':>9s}"
+        f"{'per start ms med/p90':>20s} {'CPU ms/start':>12s} {'min sd mm':>9s}"
     )
     print(header)
     print("-" * len(header))
@@ -82,6 +84,7 @@ def main() -> None:
                 f"{1e3 * t['solve_time_median']:7.1f}/{1e3 * t['solve_time_p90']:<8.1f} "
                 f"{t['iterations_median']:5.0f}/{t['iterations_p90']:<6.0f} "
                 f"{1e3 * t['plan_time_median']:9.1f}/{1e3 * t['plan_time_p90']:<10.1f} "
+                f"{1e3 * t['cpu_time_total'] / n:12.1f} "
                 f"{1e3 * meta['min_clearance']:9.3f}"
             )
             if formulation == "segment" and args.save_dir is not None:
@@ -100,6 +103,12 @@ def main() -> None:
                 f"{via['n_unverified']} of {via['n_starts']}"
             )
         if seg:
+            cpu = seg["timing"]["cpu_time_total"] / args.workers
+            print(
+                f"{name}: CPU time of the plans / {args.workers} workers = {cpu:.1f} s (the wall "
+                "time on otherwise idle cores, less pool start-up; the wall time above includes "
+                "waiting for cores that other processes hold)"
+            )
             frac_target, wall_target = TARGETS.get(name, (None, None))
             frac = seg["n_solved"] / seg["n_starts"]
             ok = frac_target is None or frac >= frac_target

@@ -72,6 +72,7 @@ def test_serial_collection_builds_a_verified_dataset(hallway, serial):
     assert meta["min_clearance"] >= hallway.safety_distance - 1e-6
     assert 0 < meta["timing"]["solve_time_median"] <= meta["timing"]["wall_time"]
     assert meta["timing"]["iterations_median"] >= 1
+    assert 0 < meta["timing"]["cpu_time_total"]
 
 
 def test_dt_comes_from_the_longest_path_among_the_starts(hallway):
@@ -120,6 +121,22 @@ def test_failures_are_reported_not_dropped(capsys):
     assert "2 of 4 starts failed" in err and "[0.1, 0.5]" in err and "[0.2, 0.2]" in err
     with pytest.raises(CollectionError, match="none of the 1 starts"):
         collect(scene, starts=[[0.1, 0.5]], workers=1, progress=False)
+
+
+def test_an_unexpected_error_in_one_solve_does_not_end_the_collection(hallway, monkeypatch):
+    from lyapunov_policy.trajopt import Planner
+
+    real_plan = Planner.plan
+
+    def flaky(self, start, dt=None):
+        if np.allclose(start, [0.1, 0.1]):
+            raise RuntimeError("boom")
+        return real_plan(self, start, dt)
+
+    monkeypatch.setattr(Planner, "plan", flaky)
+    demos = collect(hallway, starts=[[0.1, 0.1], [0.8, 0.2]], workers=1, progress=False)
+    assert demos.n_trajectories == 1
+    assert demos.metadata["failures"][0]["status"] == "Error: RuntimeError: boom"
 
 
 def test_unverified_solutions_are_failures(hallway):

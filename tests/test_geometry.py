@@ -51,11 +51,24 @@ def qp_distance(a: ConvexHull, b: ConvexHull) -> float:
 
     z0 = np.concatenate([np.full(na, 1 / na), np.full(nb, 1 / nb)])
     cons = [
-        {"type": "eq", "fun": lambda z: z[:na].sum() - 1, "jac": lambda z: np.r_[np.ones(na), np.zeros(nb)]},
-        {"type": "eq", "fun": lambda z: z[na:].sum() - 1, "jac": lambda z: np.r_[np.zeros(na), np.ones(nb)]},
+        {
+            "type": "eq",
+            "fun": lambda z: z[:na].sum() - 1,
+            "jac": lambda z: np.r_[np.ones(na), np.zeros(nb)],
+        },
+        {
+            "type": "eq",
+            "fun": lambda z: z[na:].sum() - 1,
+            "jac": lambda z: np.r_[np.zeros(na), np.ones(nb)],
+        },
     ]
     res = minimize(
-        f, z0, jac=g, bounds=[(0, 1)] * (na + nb), constraints=cons, method="SLSQP",
+        f,
+        z0,
+        jac=g,
+        bounds=[(0, 1)] * (na + nb),
+        constraints=cons,
+        method="SLSQP",
         options={"ftol": 1e-16, "maxiter": 1000},
     )
     return float(np.sqrt(max(res.fun, 0.0)))

@@ -264,6 +264,16 @@ def test_same_seed_is_bit_identical_other_seed_differs(demos) -> None:
     assert [r["loss"] for r in a.history] == [r["loss"] for r in b.history]
 
 
+def test_float64_training_runs_and_matches_its_policy(demos) -> None:
+    res = fit_lyapunov(demos, epochs=3, dtype="float64", **FAST)
+    ts = res.policy.training_state
+    assert ts is not None and ts.weights["output.weight"].dtype == np.float64
+    v, g = res.policy.value_and_gradient(demos.positions[5])
+    assert v.shape == () and g.shape == (2,)
+    vb, gb = res.policy.value_and_gradient(demos.positions[5:6])
+    assert abs(float(v) - vb[0]) < 1e-12 and np.allclose(g, gb[0], rtol=1e-12, atol=1e-14)
+
+
 def test_metres_and_millimetres_train_alike(demos) -> None:
     mm = rosenbrock_demos(unit=1000.0)
     a = fit_lyapunov(demos, epochs=5, **FAST)
@@ -456,6 +466,11 @@ def test_cli_train_writes_a_loadable_model(demos, tmp_path: Path, capsys) -> Non
     assert cli_main(["train", str(data), "-o", str(bad), "--method", "seds", "--epochs", "3"]) == 2
     assert cli_main(["train", str(data), "-o", str(bad), "--components", "3"]) == 2
     assert not bad.exists()
+    # --method seds goes through training.train(method="seds").
+    seds_out = tmp_path / "seds.lp"
+    argv_seds = ["train", str(data), "-o", str(seds_out), "--method", "seds", "--components", "2"]
+    assert cli_main([*argv_seds, "--quiet"]) == 0
+    assert load_policy(seds_out).kind == "seds"
 
 
 def test_cli_train_exits_1_when_violated(tmp_path: Path, capsys) -> None:

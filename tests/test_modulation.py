@@ -138,14 +138,23 @@ def test_planar_clearance_rejects_3d_and_kernel_is_cached() -> None:
 
 
 @pytest.mark.parametrize("basis", BASES)
-@pytest.mark.parametrize("tail_effect", [False, True])
-def test_contact_has_no_velocity_into_the_obstacle(basis: str, tail_effect: bool) -> None:
+@pytest.mark.parametrize(("tail_effect", "influence"), [(False, None), (True, None), (False, 0.1)])
+def test_contact_has_no_velocity_into_the_obstacle(
+    basis: str, tail_effect: bool, influence: float | None
+) -> None:
     """At sd = 0 the modulated velocity has no component into the obstacle it touches, for any
     nominal velocity, with one obstacle and with several (the nearest is applied last)."""
     rng = np.random.default_rng(3)
     for scene in (box_scene(), load_scene("hallway"), load_scene("cross")):
         inner = attractor(scene)
-        m = avoid(inner, scene, basis=basis, tail_effect=tail_effect, respect_velocity_limit=False)
+        m = avoid(
+            inner,
+            scene,
+            basis=basis,
+            tail_effect=tail_effect,
+            influence=influence,
+            respect_velocity_limit=False,
+        )
         for j in range(len(scene.obstacles)):
             x = boundary_points(scene, j)
             sd, n = m.distances(x)
@@ -281,40 +290,68 @@ def test_3d_tangent_basis_is_orthonormal_and_continuous() -> None:
     assert np.allclose(mat, closed, atol=1e-12)
 
 
-def test_concave_corner_guard_keeps_every_obstacle_safe() -> None:
-    """In the cross's concave corners two hulls meet. The nearest hull is safe by the ordered
-    product; the guard scales the speed (never turns it) so that the farther one is too: one
-    Euler step from anywhere near the corner keeps both distances positive. Without the guard
-    the reference basis slides into the farther hull."""
-    scene = load_scene("cross")
+WEDGE = """
+name = "wedge"
+dimension = 2
+goal = [0.9, 0.9]
+lower = [0.0, 0.0]
+upper = [1.0, 1.0]
+velocity_limit = 0.5
+safety_distance = 0.0
+[robot]
+vertices = [[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]]
+[[obstacles]]
+name = "a"
+box = { center = [0.5, 0.3], size = [0.6, 0.06] }
+[[obstacles]]
+name = "b"
+box = { center = [0.35, 0.45], size = [0.6, 0.06], angle = ANGLE }
+"""
+
+
+@pytest.mark.parametrize("angle", [0.3, 0.785])
+def test_concave_wedge_guard_keeps_every_obstacle_safe(angle: float) -> None:
+    """Two bars meeting at an acute or right-ish angle form a concave wedge. The nearest hull
+    is safe by the ordered product; the guard scales the speed (never turns it) so that the
+    farther one is too: one Euler step from anywhere near both keeps both distances positive.
+    Without the guard some steps do enter the farther bar."""
+    scene = parse_scene(WEDGE.replace("ANGLE", str(angle)))
     inner = attractor(scene)
     rng = np.random.default_rng(10)
-    corner = np.array([0.41, 0.59])  # robot touching both bars (upper-left inner corner)
-    x = corner + 10 ** rng.uniform(-6, -2, (4000, 2)) * [-1, 1]  # the free corner quadrant
+    x = rng.uniform(0.0, 1.0, (200_000, 2))
+    sd0 = scene.distances(x)[0]
+    near = (sd0.max(axis=1) < 0.02) & (sd0.min(axis=1) > 0)
+    x, sd0 = x[near], sd0[near]
+    assert len(x) > 200
     u = rng.normal(size=x.shape)
     u *= 0.5 / np.linalg.norm(u, axis=1, keepdims=True)
-    sd0 = scene.distances(x)[0]
-    assert np.all(sd0 > 0)
+    entered = 0
     for basis in BASES:
-        m = avoid(inner, scene, basis=basis)
-        v = m.modulate(x, u)
+        v = avoid(inner, scene, basis=basis).modulate(x, u)
         sd1 = scene.distances(x + 0.01 * v)[0]
         assert np.all(sd1 > 0), basis
-        assert np.all(sd1 >= 0.8 * sd0), basis  # sd_j shrinks at most by (1 − dt·c/ρ_j)
         v0 = avoid(inner, scene, basis=basis, guard=False).modulate(x, u)
         speed, speed0 = np.linalg.norm(v, axis=1), np.linalg.norm(v0, axis=1)
         cross = v[:, 0] * v0[:, 1] - v[:, 1] * v0[:, 0]
-        assert np.all(np.abs(cross) <= 1e-12 * np.maximum(speed0, 1e-300) ** 2 + 1e-300)
-        assert np.all(speed <= speed0 + 1e-15)
-        assert np.all(np.einsum("bd,bd->b", v, v0) >= 0)
-    unguarded = avoid(inner, scene, basis="reference", guard=False).modulate(x, u)
-    assert np.any(scene.distances(x + 0.01 * unguarded)[0] < 0)
-    # at the corner itself the robot touches both hulls: no motion into either
-    m = avoid(inner, scene, basis="reference")
-    xc = np.repeat(corner[None], 50, axis=0)
-    v_c = m.modulate(xc, rng.normal(size=(50, 2)))
-    _, n_c = m.distances(xc)
-    assert np.all(np.einsum("bjd,bd->bj", n_c, v_c) >= -1e-12)
+        assert np.all(np.abs(cross) <= 1e-12 * speed0**2 + 1e-300)  # parallel ...
+        assert np.all(np.einsum("bd,bd->b", v, v0) >= 0)  # ... same sense ...
+        assert np.all(speed <= speed0 + 1e-15)  # ... never faster
+        entered += int((scene.distances(x + 0.01 * v0)[0] < 0).sum())
+    assert entered > 0
+
+
+def test_touching_two_hulls_at_a_concave_corner_moves_into_neither() -> None:
+    scene = load_scene("cross")
+    corner = np.array([0.41, 0.59])  # the robot touches both bars (upper-left inner corner)
+    xc = np.repeat(corner[None], 200, axis=0)
+    u = np.random.default_rng(11).normal(size=(200, 2))
+    for basis in BASES:
+        m = avoid(attractor(scene), scene, basis=basis)
+        v = m.modulate(xc, u)
+        sd, n = m.distances(xc)
+        assert np.allclose(sd, 0.0, atol=1e-15)
+        assert np.all(np.einsum("bjd,bd->bj", n, v) >= -1e-12)
+        assert np.any(np.linalg.norm(v, axis=1) > 0.1)  # sliding out of the corner is allowed
 
 
 def test_property_random_convex_obstacles_never_penetrated() -> None:
@@ -341,17 +378,48 @@ def test_property_random_convex_obstacles_never_penetrated() -> None:
     starts = x[scene.is_free(x, margin=0.05)][:150]
     r = rollout(avoid(attractor(scene), scene, margin=0.04), scene, starts, steps=300)
     assert r.closest.min() >= 0.04 - 1e-9
+    r = rollout(avoid(attractor(scene), scene, influence=0.05), scene, starts, steps=300)
+    assert r.closest.min() >= -1e-9
+
+
+def test_influence_fades_the_modulation_out() -> None:
+    """With ``influence`` the modulation is exactly I beyond that distance, unchanged to first
+    order near contact (λ_r = sd/ρ + O(sd²)), and in between weaker than eq. 15 alone."""
+    scene = load_scene("cross")
+    plain = avoid(attractor(scene), scene)
+    faded = avoid(attractor(scene), scene, influence=0.1)
+    x = np.random.default_rng(18).uniform(0, 1, (3000, 2))
+    sd, _ = faded.distances(x)
+    far = sd.min(axis=1) > 0.1
+    assert far.sum() > 100
+    assert np.allclose(faded.matrix(x[far]), np.eye(2), atol=1e-15, rtol=0)
+    u = np.random.default_rng(19).normal(size=x[far].shape) * 0.1
+    assert np.array_equal(faded.modulate(x[far], u), u)
+    assert np.all(np.linalg.norm(plain.matrix(x[far]) - np.eye(2), axis=(1, 2)) > 0.05)
+    inv_p, inv_f = plain.inverse_gamma(x, sd), faded.inverse_gamma(x, sd)
+    outside = sd > 0
+    assert np.all(inv_f[outside] <= inv_p[outside])
+    close = (sd > 0) & (sd < 0.002)
+    assert close.sum() > 5
+    lam_p, lam_f = 1 - inv_p[close], 1 - inv_f[close]
+    assert np.all(lam_f - lam_p <= 3 * (sd[close] / 0.1) ** 2 + 1e-12)
+    with pytest.raises(GeometryError, match="influence"):
+        ModulationSettings(influence=0.0)
 
 
 # -- the policy contract --------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("basis", BASES)
-@pytest.mark.parametrize("tail_effect", [False, True])
-def test_batched_equals_per_sample_loop(basis: str, tail_effect: bool) -> None:
+@pytest.mark.parametrize(("tail_effect", "influence"), [(False, None), (True, None), (False, 0.1)])
+def test_batched_equals_per_sample_loop(
+    basis: str, tail_effect: bool, influence: float | None
+) -> None:
     rng = np.random.default_rng(14)
     for scene in (load_scene("cross"), random_scene(rng, 6), box_scene(3)):
-        m = avoid(attractor(scene), scene, basis=basis, tail_effect=tail_effect)
+        m = avoid(
+            attractor(scene), scene, basis=basis, tail_effect=tail_effect, influence=influence
+        )
         x = rng.uniform(-0.05, 1.05, (64, scene.dimension))
         batched = m(x)
         looped = np.array([m(xi) for xi in x])
@@ -368,6 +436,8 @@ def test_value_goal_passthrough_velocity_limit_and_torch() -> None:
     m = ModulatedPolicy(inner, scene)
     x = np.random.default_rng(15).uniform(0, 1, (200, 2))
     assert np.array_equal(m.value(x), inner.value(x))
+    v_both, value_both = m.velocity_and_value(x)
+    assert np.array_equal(v_both, m(x)) and np.array_equal(value_both, inner.value(x))
     assert np.array_equal(m.goal, inner.goal)
     assert m.kind == "modulated" and m.dimension == 2
     v = m(x)

@@ -118,6 +118,10 @@ def test_min_distance_is_the_minimum_over_the_recorded_positions() -> None:
     sd = scene.distances(modulated.positions.reshape(-1, 2))[0].reshape(len(starts), -1, 2)
     assert np.allclose(modulated.min_distance, sd.min(axis=1), atol=1e-12)
     assert not modulated.collided().any()
+    # V = ‖x − x_g‖² falls along the straight plain runs but rises on the detours round the
+    # cross: modulation keeps V as a function, not its decrease
+    assert np.all(plain.max_value_increase <= 1e-15)
+    assert np.any(modulated.max_value_increase > 1e-3)
     s = modulated.summary()
     assert s["runs"] == len(starts) and s["reached"] + s["stuck"] == len(starts)
 
@@ -129,6 +133,9 @@ def test_batched_equals_one_by_one_and_record_false_agrees() -> None:
     batched = rollout(policy, scene, starts, steps=600)
     lean = rollout(policy, scene, starts, steps=600, record=False)
     assert lean.positions is None and lean.velocities is None and lean.values is None
+    blind = rollout(policy, scene, starts, steps=600, track_value=False)
+    assert blind.values is None and np.isnan(blind.max_value_increase).all()
+    assert np.array_equal(blind.positions, batched.positions)
     for name in ("final_positions", "reached_step", "min_distance", "max_value_increase"):
         assert np.array_equal(getattr(batched, name), getattr(lean, name)), name
     assert batched.positions is not None
@@ -196,7 +203,7 @@ def test_cli_rollout_and_plot_field(tmp_path, capsys) -> None:
     png = tmp_path / "field.png"
     rc = main(
         [
-            *("plot-field", str(model), "--scene", "hallway", "--avoid"),
+            *("plot-field", str(model), "--scene", "hallway", "--avoid", "--influence", "0.1"),
             *("--rollouts", str(out), "--resolution", "40", "-o", str(png)),
         ]
     )
@@ -209,6 +216,10 @@ def test_cli_rollout_and_plot_field(tmp_path, capsys) -> None:
     assert "already modulated" in capsys.readouterr().err
     assert main(["rollout", str(model), "-o", str(out)]) == 2  # no scene anywhere
     assert "pass --scene" in capsys.readouterr().err
+    assert (
+        main(["rollout", str(model), "--scene", "hallway", "--basis", "reference", "-o", "x"]) == 2
+    )
+    assert "only apply with --avoid" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["rollout", str(model), "--scene", "hallway", "--dt", "-1", "-o", str(out)])
 

@@ -116,7 +116,8 @@ def test_3d_scene_with_rpy_box(tmp_path):
         ),
         (
             lambda t: t.replace(
-                "[[0.3, 0.0], [0.4, 0.0], [0.4, 0.7], [0.3, 0.7]]", "[[0.3, 0.0], [0.4, 0.1], [0.5, 0.2]]"
+                "[[0.3, 0.0], [0.4, 0.0], [0.4, 0.7], [0.3, 0.7]]",
+                "[[0.3, 0.0], [0.4, 0.1], [0.5, 0.2]]",
             ),
             "obstacles\\[0\\]'.*degenerate",
         ),
@@ -141,7 +142,7 @@ def test_bad_scene_files_name_file_key_and_problem(tmp_path, edit, pattern):
 
 
 def test_missing_file_and_unknown_builtin():
-    with pytest.raises(SceneError, match="no such scene file.*hallway"):
+    with pytest.raises(SceneError, match=r"no such scene file.*hallway"):
         load_scene("no_such_scene")
 
 

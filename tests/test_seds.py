@@ -31,10 +31,13 @@ def linear_demos(
     rng = np.random.default_rng(seed)
     dt, steps = 0.05, 140
     trajs = []
+    step = expm(A * dt)  # e^{A dt}: exact one-step propagator
     for _ in range(n):
-        x0 = goal + rng.uniform(-0.4, 0.4, goal.shape[0])
-        e = np.array([expm(A * (i * dt)) @ (x0 - goal) for i in range(steps)])  # (L, 2)
-        trajs.append((goal + e, e @ A.T))
+        e = [rng.uniform(-0.4, 0.4, goal.shape[0])]
+        for _ in range(steps - 1):
+            e.append(step @ e[-1])
+        err = np.array(e)  # (L, d) x − x*
+        trajs.append((goal + err, err @ A.T))
     return Demonstrations.from_trajectories(trajs, goal, dt, scene=scene)
 
 
@@ -84,7 +87,8 @@ def linear_fit():
 @pytest.fixture(scope="module")
 def mixture_fit():
     demos = mixture_demos()
-    return demos, fit_seds(demos, components=3, progress=False)
+    # the MSE objective is non-convex: three initialisations make the planted recovery robust
+    return demos, fit_seds(demos, components=3, restarts=3, progress=False)
 
 
 # -- planted solutions ------------------------------------------------------------------------
@@ -109,8 +113,13 @@ def test_linear_system_is_recovered_in_3d():
 
 def test_mixture_is_fitted_with_small_error(mixture_fit):
     demos, res = mixture_fit
-    assert res.info["relative_mse"] < 5e-3
+    assert res.info["relative_mse"] < 1e-3
     assert res.info["mse_normalised"] <= res.info["mse_initial_normalised"]
+    assert res.info["mse_normalised"] == min(res.info["restart_mse_normalised"])
+    # every planted A_k is found among the fitted ones (the labels are arbitrary)
+    fitted = res.policy.A_matrices
+    for A in mixture_truth().A_matrices:
+        assert min(np.abs(fitted - A).max(axis=(1, 2))) < 0.1
     # one linear system cannot explain the data: the mixture is what brings the error down
     single = fit_seds(demos, components=1, progress=False)
     assert single.info["relative_mse"] > 10 * res.info["relative_mse"]
@@ -326,9 +335,23 @@ def test_no_motion_is_rejected():
         fit_seds(still, components=1, progress=False)
 
 
-def test_unknown_setting_raises():
+def test_bad_settings_raise():
+    demos = linear_demos(n=2)
     with pytest.raises(TypeError, match="unknown setting"):
-        fit_seds(linear_demos(n=2), components=1, progress=False, learning_rate=1.0)
+        fit_seds(demos, components=1, progress=False, learning_rate=1.0)
+    with pytest.raises(TrainingError, match="restarts"):
+        fit_seds(demos, components=1, progress=False, restarts=0)
+    with pytest.raises(TrainingError, match="covariance_floor"):
+        fit_seds(demos, components=1, progress=False, covariance_floor=0.0)
+
+
+def test_a_prior_of_zero_switches_its_component_off():
+    A = np.stack([-np.eye(2), np.array([[-1.0, 5.0], [-5.0, -1.0]])])
+    covs = np.stack([np.eye(2)] * 2)
+    pol = SEDSPolicy(GOAL, [1.0, 0.0], [GOAL, GOAL], covs, A, SpeedProfile(1.0, 0.1))
+    x = GOAL + np.array([[1.0, 0.5], [-0.2, 0.3]])
+    np.testing.assert_array_equal(pol.responsibilities(x), [[1.0, 0.0], [1.0, 0.0]])
+    np.testing.assert_allclose(pol.dynamics(x), -(x - GOAL))
 
 
 def test_singular_covariances_are_floored():

@@ -88,13 +88,20 @@ def _solve_one(planner: Planner, start: FloatArray, dt: float) -> TrajOptResult:
     try:
         return planner.plan(start, dt)
     except Exception as exc:  # recorded as a failure with its message
-        d = len(start)
-        empty = np.zeros((planner.N + 1, d))
+        empty = np.zeros((planner.N + 1, len(start)))
         return TrajOptResult(
-            np.asarray(start, dtype=np.float64), empty, empty, dt,
-            f"Error: {type(exc).__name__}: {exc}", False, 0, 0.0, 0.0,
-            Verification(False, -np.inf, 0, "not solved"), planner.settings.formulation,
-        )  # fmt: skip
+            start=np.asarray(start, dtype=np.float64),
+            positions=empty,
+            velocities=empty,
+            dt=dt,
+            status=f"Error: {type(exc).__name__}: {exc}",
+            solver_success=False,
+            iterations=0,
+            solve_time=0.0,
+            total_time=0.0,
+            verification=Verification(False, -np.inf, 0, "not solved"),
+            formulation=planner.settings.formulation,
+        )
 
 
 def _solve_chunk(
@@ -326,6 +333,7 @@ def collect(
     solved = [r for r in results if r.solver_success]
     solve_times = np.array([r.solve_time for r in solved]) if solved else np.zeros(1)
     total_times = np.array([r.total_time for r in solved]) if solved else np.zeros(1)
+    cpu_total = float(sum(r.cpu_time for r in results))
     iters = np.array([r.iterations for r in solved]) if solved else np.zeros(1)
     metadata: dict[str, Any] = {
         "generator": "lyapunov_policy.collect",
@@ -356,6 +364,7 @@ def collect(
             "solve_time_total": float(solve_times.sum()),
             "plan_time_median": float(np.median(total_times)),
             "plan_time_p90": float(np.percentile(total_times, 90)),
+            "cpu_time_total": cpu_total,  # s, summed over the workers' plans (load-independent)
             "iterations_median": float(np.median(iters)),
             "iterations_p90": float(np.percentile(iters, 90)),
             "iterations_max": int(iters.max()),

@@ -20,6 +20,7 @@ Every command (``evaluate``, ``reproduce``) goes through :func:`evaluate`.
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -196,17 +197,19 @@ def evaluate(
     demos: Demonstrations,
     avoid: bool | None = None,
     settings: EvaluateSettings | None = None,
+    modulation: Mapping[str, Any] | None = None,
     **overrides: Any,
 ) -> Evaluation:
     """Evaluate ``policy`` on ``scene`` against validation demonstrations ``demos``.
 
-    ``avoid``: wrap the policy in :class:`ModulatedPolicy` (True), use it as it is (False), or
+    ``avoid``: wrap the policy in :class:`ModulatedPolicy` (True) with ``modulation`` settings
+    (see :class:`~lyapunov_policy.modulation.ModulationSettings`), use it as it is (False), or
     None: as given (a ModulatedPolicy counts as avoiding).
     """
     s = build_settings(EvaluateSettings, settings, **overrides)
     t0 = time.perf_counter()
     if avoid is True and not isinstance(policy, ModulatedPolicy):
-        policy = ModulatedPolicy(policy, scene)
+        policy = ModulatedPolicy(policy, scene, **dict(modulation or {}))
     elif avoid is False:
         policy = base_policy(policy)
     avoiding = isinstance(policy, ModulatedPolicy)

@@ -20,7 +20,11 @@ The policy (:class:`LyapunovPolicy`) moves along the steepest descent of V,
 where ``speed`` is a :class:`~lyapunov_policy.policy.SpeedProfile`: the top speed, tapered
 linearly to 0 inside a small radius around the goal (so a discrete-time rollout settles instead
 of chattering across the goal) and clipped to the per-axis velocity limit. Only the magnitude
-is changed, so V̇ = ∇V·π = −‖∇V‖·speed ≤ 0 wherever ∇V ≠ 0.
+is changed, so V̇ = ∇V·π = −‖∇V‖·speed ≤ 0 wherever ∇V ≠ 0. The default profile is
+``SpeedProfile.for_scene(scene.velocity_limit, scene.scale)`` when the demonstrations carry a
+scene; without one (LASA) the top speed is the 90th percentile of the demonstrated speeds and
+the taper radius 5% of the demonstrations' extent (both can be set: ``max_speed``,
+``taper_radius``).
 
 Training (:func:`fit_lyapunov`, eq. 13) minimises the direction mismatch
 Σ_n (1 + cos(∇V(x_n), v_n)) subject to V(x_n) > 0 and V(x_{n+1}) ≤ (1 − ε) V(x_n) on every
@@ -93,8 +97,8 @@ class LyapunovSettings:
     hidden: tuple[int, ...] | None = None  # φ's hidden widths; None: Table A1 for the dimension
     epochs: int = 3000  # maximum number of epochs of this call (a budget)
     time_budget: float | None = None  # s of wall time for this call; None: no time limit
-    lr: float = 1e-3  # Adam learning rate
-    batch_size: int = 2048  # points per mini-batch (whole demonstrations are kept together)
+    lr: float = 3e-3  # Adam learning rate
+    batch_size: int | None = None  # points per mini-batch; None: P/8 clipped to [256, 2048]
     epsilon: float = 1e-3  # ε of eq. 13: required relative decrease of V per demonstration step
     positivity_margin: float = 1e-3  # training asks V(x) ≥ margin·‖u‖ (checked: V(x) > 0)
     decrease_margin: float = 1e-3  # training asks V(x') ≤ (1 − ε − margin) V(x) (checked: 1 − ε)
@@ -102,7 +106,7 @@ class LyapunovSettings:
     mu_growth: float = 2.0  # μ ← min(mu_max, mu_growth·μ) when the violation did not shrink
     mu_max: float = 1e4  # upper bound of μ
     violation_shrink: float = 0.5  # μ grows unless the max violation fell below this × the last
-    patience: int = 100  # epochs without objective improvement > tol (while feasible) → converged
+    patience: int = 50  # epochs without objective improvement > tol (while feasible) → converged
     tol: float = 1e-3  # objective improvement that counts (the objective lies in [0, 2])
     end_tolerance: float = 0.02  # demos must end within this × s of the goal; inf: no check
     max_speed: float | None = None  # m/s; None: the scene's velocity limit, else demo speeds
@@ -119,7 +123,7 @@ def _settings_with(base: LyapunovSettings | None, overrides: dict[str, Any]) -> 
         (s.epochs >= 0, f"epochs must be >= 0, got {s.epochs}"),
         (s.time_budget is None or s.time_budget > 0, "time_budget must be > 0 s or None"),
         (s.lr > 0, f"lr must be > 0, got {s.lr}"),
-        (s.batch_size >= 1, f"batch_size must be >= 1, got {s.batch_size}"),
+        (s.batch_size is None or s.batch_size >= 1, f"batch_size must be >= 1: {s.batch_size}"),
         (0 <= s.epsilon < 1, f"epsilon must be in [0, 1), got {s.epsilon}"),
         (s.positivity_margin >= 0, "positivity_margin must be >= 0"),
         (0 <= s.decrease_margin < 1 - s.epsilon, "decrease_margin must be in [0, 1 − ε)"),
@@ -334,6 +338,14 @@ class NumpyLyapunov:
             np.tanh(h, out=h)
             h_prev = h
         return float(np.dot(h_prev, lay.w_out)) + lay.b_out
+
+    def single_value(self, x: FloatArray) -> float:
+        """V at one position x (d,) m (the forward pass only), float64."""
+        u = self._u
+        np.subtract(x, self.goal, out=u)
+        u *= self.inv_scale
+        r = math.sqrt(float(np.dot(u, u)))
+        return self._single_phi(u) - self._phi0_single + r if r > 0.0 else 0.0
 
     def single(self, x: FloatArray) -> tuple[float, FloatArray]:
         """V and ∇V (d,) in 1/m at one position x (d,) m, float64.
@@ -551,17 +563,20 @@ class LyapunovPolicy(Policy):
     def value_and_gradient(
         self, x: ArrayLike, precision: str = "float64"
     ) -> tuple[FloatArray, FloatArray]:
-        """V (B,) and ∇V (B, d) in 1/m at positions x (B, d) m (or a float and (d,) for (d,))."""
+        """V (B,) and ∇V (B, d) in 1/m at positions x (B, d) m; x (d,) gives V () and ∇V (d,).
+
+        ``precision="float32"`` trades accuracy (~1e-6 relative) for speed on large batches.
+        """
         arr = np.asarray(x, dtype=np.float64)
         if arr.ndim == 1 and arr.shape[0] == self.dimension:
             v, g = self.kernel.single(arr)
-            return np.float64(v), g.copy()  # type: ignore[return-value]
+            return np.asarray(v), g
         v_b, g_b = self.kernel.batch(arr, True, precision)
         assert g_b is not None
         return v_b, g_b
 
     def direction(self, x: ArrayLike, precision: str = "float64") -> FloatArray:
-        """Unit directions −∇V/‖∇V‖ (B, d) at positions x (B, d); 0 where ∇V = 0."""
+        """Unit directions −∇V/‖∇V‖ (B, d) at positions x (B, d) (or (d,)); 0 where ∇V = 0."""
         arr = np.asarray(x, dtype=np.float64)
         if arr.ndim == 1:
             d, _ = self.query(arr)
@@ -588,7 +603,7 @@ class LyapunovPolicy(Policy):
 
     def _value(self, x: FloatArray) -> FloatArray:
         if x.shape[0] == 1:
-            return np.array([self.kernel.single(x[0])[0]])
+            return np.array([self.kernel.single_value(x[0])])
         v, _ = self.kernel.batch(x, False)
         return v
 
@@ -851,6 +866,190 @@ def _batches(
 # ---------------------------------------------------------------------------------------------
 
 
+class _Trainer:
+    """One run of the augmented-Lagrangian training: network, Adam, multipliers and data."""
+
+    def __init__(
+        self,
+        net: LyapunovNet,
+        data: _PairData,
+        s: LyapunovSettings,
+        dev: torch.device,
+        dtype: torch.dtype,
+        batch_size: int,
+    ) -> None:
+        self.net, self.data, self.s, self.dev, self.dtype = net, data, s, dev, dtype
+        self.batch_size = batch_size
+        self.optimizer = torch.optim.Adam(net.parameters(), lr=s.lr)
+        n_pairs = data.pair_row.size
+        self.lam_pos = torch.zeros(n_pairs, dtype=dtype, device=dev)  # λ of g⁺
+        self.lam_dec = torch.zeros(n_pairs, dtype=dtype, device=dev)  # λ of g↓
+        self.mu = s.mu_init
+        self.last_violation = math.inf
+        self.u = torch.as_tensor(data.u, dtype=dtype, device=dev)  # (M, d)
+        self.pair_row = torch.as_tensor(data.pair_row, device=dev)  # (P,)
+        self.vdir = torch.as_tensor(data.direction, dtype=dtype, device=dev)  # (P, d)
+        self.m_dir = torch.as_tensor(data.direction_mask, device=dev)  # (P,)
+        self.m_pos = torch.as_tensor(data.positivity_mask, device=dev)
+        self.m_dec = torch.as_tensor(data.decrease_mask, device=dev)
+        self.radius = torch.as_tensor(data.radius, dtype=dtype, device=dev)
+        self.keep = 1.0 - s.epsilon - s.decrease_margin  # V(x_{n+1}) <= keep · V(x_n)
+
+    # -- resuming ---------------------------------------------------------------------------------
+    def restore(self, ts: TrainingState) -> None:
+        """Continue from a saved training state of the same data."""
+        self.net.load_arrays(ts.weights)
+        self.lam_pos = torch.as_tensor(ts.lambda_positivity, dtype=self.dtype).to(self.dev)
+        self.lam_dec = torch.as_tensor(ts.lambda_decrease, dtype=self.dtype).to(self.dev)
+        self.mu, self.last_violation = ts.mu, ts.last_violation
+        if not ts.adam:
+            return
+        params = list(self.net.parameters())
+        try:
+            state = {
+                i: {
+                    "step": torch.tensor(float(ts.adam_step)),
+                    "exp_avg": torch.as_tensor(ts.adam[f"exp_avg.{i}"], dtype=self.dtype),
+                    "exp_avg_sq": torch.as_tensor(ts.adam[f"exp_avg_sq.{i}"], dtype=self.dtype),
+                }
+                for i in range(len(params))
+            }
+        except KeyError as exc:
+            raise ModelFileError(f"the training state lacks the Adam moment {exc}") from None
+        sd = self.optimizer.state_dict()
+        sd["state"] = {
+            i: {k: (v.to(self.dev) if k != "step" else v) for k, v in st.items()}
+            for i, st in state.items()
+        }
+        self.optimizer.load_state_dict(sd)
+
+    def state(self, epoch: int, fingerprint: str, elapsed: float) -> TrainingState:
+        adam: dict[str, FloatArray] = {}
+        step = 0
+        for i, st in self.optimizer.state_dict()["state"].items():
+            adam[f"exp_avg.{i}"] = st["exp_avg"].detach().cpu().to(torch.float64).numpy()
+            adam[f"exp_avg_sq.{i}"] = st["exp_avg_sq"].detach().cpu().to(torch.float64).numpy()
+            step = int(float(st["step"]))
+        return TrainingState(
+            epoch=epoch,
+            mu=float(self.mu),
+            lambda_positivity=self.lam_pos.cpu().to(torch.float64).numpy(),
+            lambda_decrease=self.lam_dec.cpu().to(torch.float64).numpy(),
+            last_violation=float(self.last_violation),
+            weights=self.net.arrays(),
+            adam=adam,
+            adam_step=step,
+            fingerprint=fingerprint,
+            elapsed=elapsed,
+        )
+
+    # -- one epoch --------------------------------------------------------------------------------
+    def _batch_loss(
+        self, rows: torch.Tensor, local: torch.Tensor, pairs: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, int]:
+        """Augmented Lagrangian of one mini-batch: (loss, objective, pairs in the objective)."""
+        s, mu = self.s, self.mu
+        v, grad = self.net.value_and_gradient_normalised(self.u[rows])  # (n_b,), (n_b, d)
+        vn, vn1, gn = v[local], v[local + 1], grad[local]
+        md = self.m_dir[pairs]
+        cos = (gn * self.vdir[pairs]).sum(-1) / torch.linalg.vector_norm(gn, dim=-1).clamp_min(
+            1e-12
+        )
+        n_dir = int(md.sum())
+        objective = ((1.0 + cos) * md).sum() / max(n_dir, 1)  # eq. 13, first term
+        g_pos = s.positivity_margin * self.radius[pairs] - vn  # (p_b,)
+        g_dec = vn1 - self.keep * vn
+        lp, ld = self.lam_pos[pairs], self.lam_dec[pairs]
+        psi_pos = (torch.relu(lp + mu * g_pos) ** 2 - lp**2) * self.m_pos[pairs]
+        psi_dec = (torch.relu(ld + mu * g_dec) ** 2 - ld**2) * self.m_dec[pairs]
+        penalty = (psi_pos.sum() + psi_dec.sum()) / (2.0 * mu * pairs.numel())
+        return objective + penalty, objective, n_dir
+
+    def run_epoch(self, rng: np.random.Generator, epoch: int) -> tuple[float, float]:
+        """One pass of Adam over the mini-batches: (mean loss, mean objective)."""
+        self.net.train()
+        loss_sum = obj_sum = 0.0
+        n_loss = n_obj = 0
+        for rows_np, local_np, pairs_np in _batches(self.data, self.batch_size, rng):
+            rows = torch.as_tensor(rows_np, device=self.dev)
+            local = torch.as_tensor(local_np, device=self.dev)
+            pairs = torch.as_tensor(pairs_np, device=self.dev)
+            loss, objective, n_dir = self._batch_loss(rows, local, pairs)
+            value = float(loss.detach())
+            if not math.isfinite(value):
+                raise TrainingError(
+                    f"the training loss became {value} at epoch {epoch + 1} (objective "
+                    f"{float(objective.detach())}, μ {self.mu:.3g}); lower lr or check the data"
+                )
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+            loss_sum += value * pairs.numel()
+            n_loss += pairs.numel()
+            obj_sum += float(objective.detach()) * n_dir
+            n_obj += n_dir
+        return loss_sum / max(n_loss, 1), obj_sum / max(n_obj, 1)
+
+    def check_and_update(self) -> tuple[int, int, float]:
+        """Evaluate every constraint on the full set, then update λ and μ.
+
+        Returns the checked violation counts (V(x_n) <= 0; V(x_{n+1}) > (1 − ε) V(x_n)) and
+        the largest violation of the training constraints (with margins).
+        """
+        s = self.s
+        self.net.eval()
+        with torch.no_grad():
+            step = 65536
+            v = torch.cat(
+                [_phi_value(self.net, self.u[i : i + step]) for i in range(0, len(self.u), step)]
+            )  # (M,)
+            vn, vn1 = v[self.pair_row], v[self.pair_row + 1]  # (P,)
+            g_pos = torch.where(self.m_pos, s.positivity_margin * self.radius - vn, 0.0)
+            g_dec = torch.where(self.m_dec, vn1 - self.keep * vn, 0.0)
+            n_pos = int((self.m_pos & (vn <= 0)).sum())
+            n_dec = int((self.m_dec & (vn1 > (1.0 - s.epsilon) * vn)).sum())
+            # The inequality augmented-Lagrangian update.
+            self.lam_pos = torch.clamp(self.lam_pos + self.mu * g_pos, min=0.0)
+            self.lam_dec = torch.clamp(self.lam_dec + self.mu * g_dec, min=0.0)
+        violation = max(float(g_pos.max()), float(g_dec.max()), 0.0)
+        if violation > s.violation_shrink * self.last_violation:
+            self.mu = min(s.mu_max, self.mu * s.mu_growth)
+        self.last_violation = violation
+        return n_pos, n_dec, violation
+
+
+def _phi_value(net: LyapunovNet, u: torch.Tensor) -> torch.Tensor:
+    """V (B,) at normalised positions u (B, d) without the gradient pass."""
+    r = torch.linalg.vector_norm(u, dim=-1)
+    v = net.phi(u) - net.phi(torch.zeros_like(u[:1])) + r
+    return torch.where(r > 0, v, torch.zeros_like(v))
+
+
+def _resumed_policy(
+    resume_from: str | Path | LyapunovPolicy, demos: Demonstrations
+) -> LyapunovPolicy:
+    if isinstance(resume_from, LyapunovPolicy):
+        resumed = resume_from
+    else:
+        loaded = load_policy(resume_from)
+        if not isinstance(loaded, LyapunovPolicy):
+            raise ModelFileError(
+                f"{resume_from}: a {loaded.kind!r} model cannot be resumed as a Lyapunov model"
+            )
+        resumed = loaded
+    if resumed.dimension != demos.dimension:
+        raise ModelFileError(
+            f"the resumed model is {resumed.dimension}D but the demonstrations are "
+            f"{demos.dimension}D"
+        )
+    if not np.allclose(resumed.goal, demos.goal, rtol=0, atol=1e-9 * resumed.scale):
+        raise ModelFileError(
+            f"the resumed model's goal {resumed.goal.tolist()} differs from the "
+            f"demonstrations' goal {demos.goal.tolist()}"
+        )
+    return resumed
+
+
 def fit_lyapunov(
     demos: Demonstrations,
     settings: LyapunovSettings | None = None,
@@ -888,41 +1087,24 @@ def fit_lyapunov(
 
     ``seed`` fixes the initial weights and the batch order: on CPU the same seed gives
     bit-identical results, unless ``time_budget`` stops the run. ``resume_from`` (a policy or
-    a model file) continues from its weights; if the file carries the training state of the
-    same data (multipliers, μ, Adam moments, epoch), the run continues exactly where it stopped.
+    a model file) continues from its weights, scale, speed profile and settings (``overrides``
+    still apply); if it carries the training state of the same data (multipliers, μ, Adam
+    moments, epoch), the run continues exactly where it stopped; ``epochs`` counts the epochs
+    of this call.
 
     Bad input raises :class:`DatasetError` (non-finite values, demonstrations that do not end
     at the goal — see ``end_tolerance`` — or no usable pair); zero-length velocities are dropped
     from the direction term and counted in ``info``; a non-finite loss raises
-    :class:`TrainingError`; a resumed model of another dimension or goal raises
-    :class:`ModelFileError`.
+    :class:`TrainingError`; a resumed model of another dimension, goal or architecture raises
+    :class:`ModelFileError`. ``device="cuda"`` without CUDA raises :class:`TrainingError`.
     """
+    from tqdm import tqdm
+
     from .training import TrainResult
 
     t_start = time.perf_counter()
     dev = _resolve_device(device)
-
-    resumed: LyapunovPolicy | None = None
-    if resume_from is not None:
-        if isinstance(resume_from, LyapunovPolicy):
-            resumed = resume_from
-        else:
-            loaded = load_policy(resume_from)
-            if not isinstance(loaded, LyapunovPolicy):
-                raise ModelFileError(
-                    f"{resume_from}: a {loaded.kind!r} model cannot be resumed as a Lyapunov model"
-                )
-            resumed = loaded
-        if resumed.dimension != demos.dimension:
-            raise ModelFileError(
-                f"the resumed model is {resumed.dimension}D but the demonstrations are "
-                f"{demos.dimension}D"
-            )
-        if not np.allclose(resumed.goal, demos.goal, rtol=0, atol=1e-9 * resumed.scale):
-            raise ModelFileError(
-                f"the resumed model's goal {resumed.goal.tolist()} differs from the "
-                f"demonstrations' goal {demos.goal.tolist()}"
-            )
+    resumed = None if resume_from is None else _resumed_policy(resume_from, demos)
     base = settings if settings is not None else (resumed.settings if resumed else None)
     s = _settings_with(base, overrides)
 
@@ -933,102 +1115,41 @@ def fit_lyapunov(
             raise ModelFileError(
                 f"hidden={s.hidden} does not match the resumed model's {resumed.net.hidden}"
             )
-        scale = resumed.scale
+        scale, hidden, speed = resumed.scale, resumed.net.hidden, resumed.speed
     else:
         scale = extent if extent > 0 else 1.0
+        hidden = s.hidden or default_hidden(demos.dimension)
+        speed = _default_speed(demos, scene, extent, s)
     _check_demos(demos, s, scale)
     data = _prepare_pairs(demos, demos.goal, scale)
-    speed = resumed.speed if resumed is not None else _default_speed(demos, scene, extent, s)
+    n_pairs = int(data.pair_row.size)
     fingerprint = _fingerprint(demos)
+    batch_size = s.batch_size or int(np.clip(n_pairs // 8, 256, 2048))
 
     dtype = torch.float32 if s.dtype == "float32" else torch.float64
-    hidden = (
-        resumed.net.hidden if resumed is not None else (s.hidden or default_hidden(demos.dimension))
-    )
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         net = LyapunovNet(demos.goal, scale, hidden, dtype=dtype)
-    n_pairs = data.pair_row.size
-    lam_pos = torch.zeros(n_pairs, dtype=dtype)
-    lam_dec = torch.zeros(n_pairs, dtype=dtype)
-    mu = s.mu_init
-    last_violation = math.inf
-    epoch0 = 0
-    elapsed0 = 0.0
-    optimizer_state: TrainingState | None = None
     info: dict[str, Any] = dict(data.counts)
-    info.update(seed=seed, device=str(dev), scale=scale, resumed=resumed is not None)
+    info.update(seed=seed, device=str(dev), scale=scale, batch_size=batch_size)
+    trainer = _Trainer(net.to(dev), data, s, dev, dtype, batch_size)
+    epoch0, elapsed0 = 0, 0.0
     if resumed is not None:
         ts = resumed.training_state
         if ts is not None and ts.fingerprint == fingerprint and ts.lambda_decrease.size == n_pairs:
-            net.load_arrays(ts.weights)
-            lam_pos = torch.as_tensor(ts.lambda_positivity, dtype=dtype)
-            lam_dec = torch.as_tensor(ts.lambda_decrease, dtype=dtype)
-            mu, last_violation, epoch0, elapsed0 = ts.mu, ts.last_violation, ts.epoch, ts.elapsed
-            optimizer_state = ts
-            info["resume"] = "full training state (same data)"
+            trainer.restore(ts)
+            epoch0, elapsed0 = ts.epoch, ts.elapsed
+            info["resume"] = f"full training state (same data) from epoch {epoch0}"
         else:
             net.load_arrays(resumed.net.arrays())
             info["resume"] = "weights only (no training state for these data)"
-    net = net.to(dev)
-    lam_pos, lam_dec = lam_pos.to(dev), lam_dec.to(dev)
-
-    optimizer = torch.optim.Adam(net.parameters(), lr=s.lr)
-    if optimizer_state is not None and optimizer_state.adam:
-        params = list(net.parameters())
-        try:
-            state = {
-                i: {
-                    "step": torch.tensor(float(optimizer_state.adam_step)),
-                    "exp_avg": torch.as_tensor(
-                        optimizer_state.adam[f"exp_avg.{i}"], dtype=dtype
-                    ).to(dev),
-                    "exp_avg_sq": torch.as_tensor(
-                        optimizer_state.adam[f"exp_avg_sq.{i}"], dtype=dtype
-                    ).to(dev),
-                }
-                for i in range(len(params))
-            }
-        except KeyError as exc:
-            raise ModelFileError(f"the training state lacks Adam moment {exc}") from None
-        sd = optimizer.state_dict()
-        sd["state"] = state
-        optimizer.load_state_dict(sd)
-
-    # Data on the device.
-    u_all = torch.as_tensor(data.u, dtype=dtype, device=dev)
-    pair_row = torch.as_tensor(data.pair_row, device=dev)
-    vdir = torch.as_tensor(data.direction, dtype=dtype, device=dev)
-    m_dir = torch.as_tensor(data.direction_mask, device=dev)
-    m_pos = torch.as_tensor(data.positivity_mask, device=dev)
-    m_dec = torch.as_tensor(data.decrease_mask, device=dev)
-    radius = torch.as_tensor(data.radius, dtype=dtype, device=dev)
-    keep = 1.0 - s.epsilon - s.decrease_margin
-
-    def evaluate() -> tuple[torch.Tensor, torch.Tensor, int, int]:
-        """Training constraints (2, P) on the full set and the checked violation counts."""
-        with torch.no_grad():
-            step = 65536
-            v = torch.cat(
-                [_phi_value(net, u_all[i : i + step]) for i in range(0, len(u_all), step)]
-            )
-            vn, vn1 = v[pair_row], v[pair_row + 1]
-            g_pos = torch.where(m_pos, s.positivity_margin * radius - vn, 0.0)
-            g_dec = torch.where(m_dec, vn1 - keep * vn, 0.0)
-            n_pos = int((m_pos & (vn <= 0)).sum())
-            n_dec = int((m_dec & (vn1 > (1.0 - s.epsilon) * vn)).sum())
-            return g_pos, g_dec, n_pos, n_dec
 
     history: list[dict[str, float]] = []
     best: dict[str, Any] | None = None  # the feasible epoch with the lowest objective
-    best_tracked = math.inf  # objective level that counts for convergence
+    best_tracked = math.inf  # the objective level that counts as progress
     since_improvement = 0
-    time_to_feasible: float | None = None
     stop_reason = "epochs"
-    status_epoch = epoch0
-
-    from tqdm import tqdm
-
+    epoch = epoch0
     threads_before = torch.get_num_threads()
     if s.threads is not None:
         torch.set_num_threads(s.threads)
@@ -1042,90 +1163,37 @@ def fit_lyapunov(
         leave=False,
     )
     try:
-        for it in range(s.epochs):
-            epoch = epoch0 + it
-            net.train()
-            rng = np.random.default_rng([seed, epoch])
-            loss_sum = obj_sum = 0.0
-            obj_weight = 0
-            for rows_np, local_np, pairs_np in _batches(data, s.batch_size, rng):
-                rows = torch.as_tensor(rows_np, device=dev)
-                local = torch.as_tensor(local_np, device=dev)
-                pairs = torch.as_tensor(pairs_np, device=dev)
-                v, grad = net.value_and_gradient_normalised(u_all[rows])
-                vn, vn1, gn = v[local], v[local + 1], grad[local]
-                md = m_dir[pairs]
-                cos = (gn * vdir[pairs]).sum(-1) / torch.linalg.vector_norm(gn, dim=-1).clamp_min(
-                    1e-12
-                )
-                n_dir = md.sum().clamp_min(1)
-                objective = ((1.0 + cos) * md).sum() / n_dir
-                g_pos = s.positivity_margin * radius[pairs] - vn
-                g_dec = vn1 - keep * vn
-                lp, ld = lam_pos[pairs], lam_dec[pairs]
-                psi_pos = (torch.relu(lp + mu * g_pos) ** 2 - lp**2) * m_pos[pairs]
-                psi_dec = (torch.relu(ld + mu * g_dec) ** 2 - ld**2) * m_dec[pairs]
-                penalty = (psi_pos.sum() + psi_dec.sum()) / (2.0 * mu * pairs.numel())
-                loss = objective + penalty
-                if not bool(torch.isfinite(loss)):
-                    obj_v, pen_v = float(objective.detach()), float(penalty.detach())
-                    raise TrainingError(
-                        f"the training loss became {float(loss.detach())} at epoch {epoch + 1} "
-                        f"(objective {obj_v}, penalty {pen_v}, μ {mu:.3g}); lower lr or check "
-                        "the data"
-                    )
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-                loss_sum += float(loss.detach()) * pairs.numel()
-                obj_sum += float(objective.detach()) * int(md.sum())
-                obj_weight += int(md.sum())
-
-            # Full-set constraint check and the augmented-Lagrangian update.
-            net.eval()
-            g_pos_all, g_dec_all, n_viol_pos, n_viol_dec = evaluate()
-            lam_pos = torch.clamp(lam_pos + mu * g_pos_all, min=0.0)
-            lam_dec = torch.clamp(lam_dec + mu * g_dec_all, min=0.0)
-            max_violation = max(float(g_pos_all.max()), float(g_dec_all.max()), 0.0)
-            if max_violation > s.violation_shrink * last_violation:
-                mu = min(s.mu_max, mu * s.mu_growth)
-            last_violation = max_violation
-
-            objective_epoch = obj_sum / max(obj_weight, 1)
+        for _ in range(s.epochs):
+            loss, objective = trainer.run_epoch(np.random.default_rng([seed, epoch]), epoch)
+            n_pos, n_dec, violation = trainer.check_and_update()
+            epoch += 1
             elapsed = time.perf_counter() - t_start
-            feasible = n_viol_pos == 0 and n_viol_dec == 0
-            row = {
-                "epoch": float(epoch + 1),
-                "loss": loss_sum / max(n_pairs, 1),
-                "objective": objective_epoch,
-                "violations_positivity": float(n_viol_pos),
-                "violations_decrease": float(n_viol_dec),
-                "max_violation": max_violation,
-                "mu": float(mu),
-                "time": elapsed,
-            }
-            history.append(row)
+            history.append(
+                {
+                    "epoch": float(epoch),
+                    "loss": loss,
+                    "objective": objective,
+                    "violations_positivity": float(n_pos),
+                    "violations_decrease": float(n_dec),
+                    "max_violation": violation,
+                    "mu": float(trainer.mu),
+                    "time": elapsed,
+                }
+            )
             bar.update(1)
             bar.set_postfix(
-                loss=f"{row['loss']:.4f}",
-                obj=f"{objective_epoch:.4f}",
-                viol=f"{n_viol_pos}+{n_viol_dec}",
-                mu=f"{mu:.3g}",
+                loss=f"{loss:.4f}",
+                obj=f"{objective:.4f}",
+                viol=f"{n_pos}+{n_dec}",
+                mu=f"{trainer.mu:.3g}",
             )
-            status_epoch = epoch + 1
-            if feasible:
-                if time_to_feasible is None:
-                    time_to_feasible = elapsed
-                    info["first_feasible_epoch"] = epoch + 1
-                if best is None or objective_epoch < best["objective"]:
-                    best = {
-                        "objective": objective_epoch,
-                        "epoch": epoch + 1,
-                        "weights": net.arrays(),
-                    }
-                if objective_epoch < best_tracked - s.tol:
-                    best_tracked = objective_epoch
-                    since_improvement = 0
+            if n_pos == 0 and n_dec == 0:
+                if "first_feasible_epoch" not in info:
+                    info.update(first_feasible_epoch=epoch, time_to_feasible=elapsed)
+                if best is None or objective < best["objective"]:
+                    best = {"objective": objective, "epoch": epoch, "weights": net.arrays()}
+                if objective < best_tracked - s.tol:
+                    best_tracked, since_improvement = objective, 0
                 else:
                     since_improvement += 1
                 if since_improvement >= s.patience:
@@ -1138,56 +1206,27 @@ def fit_lyapunov(
         bar.close()
         torch.set_num_threads(threads_before)
 
-    # The training state (last iterate) for resuming.
-    last_weights = net.arrays()
-    opt_state = optimizer.state_dict()["state"]
-    adam: dict[str, FloatArray] = {}
-    adam_step = 0
-    for i, st in opt_state.items():
-        adam[f"exp_avg.{i}"] = st["exp_avg"].detach().cpu().to(torch.float64).numpy()
-        adam[f"exp_avg_sq.{i}"] = st["exp_avg_sq"].detach().cpu().to(torch.float64).numpy()
-        adam_step = int(float(st["step"]))
     wall = time.perf_counter() - t_start
-    training_state = TrainingState(
-        epoch=status_epoch,
-        mu=float(mu),
-        lambda_positivity=lam_pos.detach().cpu().to(torch.float64).numpy(),
-        lambda_decrease=lam_dec.detach().cpu().to(torch.float64).numpy(),
-        last_violation=float(last_violation),
-        weights=last_weights,
-        adam=adam,
-        adam_step=adam_step,
-        fingerprint=fingerprint,
-        elapsed=elapsed0 + wall,
-    )
-
+    training_state = trainer.state(epoch, fingerprint, elapsed0 + wall)
     out_net = LyapunovNet(demos.goal, scale, hidden, dtype=torch.float64)
-    out_net.load_arrays(best["weights"] if best is not None else last_weights)
-    info.update(
-        epochs=status_epoch - epoch0,
-        total_epochs=status_epoch,
-        stop_reason=stop_reason,
-        best_epoch=best["epoch"] if best is not None else None,
-        time_to_feasible=time_to_feasible,
-        mu=float(mu),
-    )
-    policy = LyapunovPolicy(out_net, speed, s, training_state, {})
+    out_net.load_arrays(best["weights"] if best is not None else training_state.weights)
+    policy = LyapunovPolicy(out_net, speed, s, training_state)
     violations = count_violations(policy, demos, s.epsilon)
-    feasible_final = violations["positivity"] == 0 and violations["decrease"] == 0
-    if not feasible_final:
+    if violations["positivity"] or violations["decrease"]:
         status = "violated"
-    elif stop_reason == "converged":
-        status = "converged"
     else:
-        status = "budget"
-    info["status"] = status
-    policy.info = {
-        "status": status,
-        "violations": violations,
-        "epochs": status_epoch,
-        "n_pairs": n_pairs,
-        "seed": seed,
-    }
+        status = "converged" if stop_reason == "converged" else "budget"
+    info.setdefault("first_feasible_epoch", None)
+    info.setdefault("time_to_feasible", None)
+    info.update(
+        status=status,
+        stop_reason=stop_reason,
+        epochs=epoch - epoch0,
+        total_epochs=epoch,
+        best_epoch=best["epoch"] if best is not None else None,
+        mu=float(trainer.mu),
+    )
+    policy.info = {"status": status, "violations": violations, "epochs": epoch, "seed": seed}
     if status == "violated":
         msg = (
             f"Lyapunov training ended ({stop_reason}) with {violations['positivity']} positivity "
@@ -1197,13 +1236,6 @@ def fit_lyapunov(
         print(f"lyapunov-policy: WARNING: {msg}", file=sys.stderr)
         warnings.warn(msg, RuntimeWarning, stacklevel=2)
     return TrainResult(policy, status, history, violations, wall, info)
-
-
-def _phi_value(net: LyapunovNet, u: torch.Tensor) -> torch.Tensor:
-    """V (B,) at normalised positions u (B, d) without the gradient pass."""
-    r = torch.linalg.vector_norm(u, dim=-1)
-    v = net.phi(u) - net.phi(torch.zeros_like(u[:1])) + r
-    return torch.where(r > 0, v, torch.zeros_like(v))
 
 
 def count_violations(

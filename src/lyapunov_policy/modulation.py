@@ -15,14 +15,20 @@ orthonormal (r and any orthonormal tangent basis), so E⁻¹ = Eᵀ and
 
 which needs no tangent basis at all, in 2D and 3D alike (no basis that could flip). With
 ρ = ‖A_ref − B_ref‖ this is 1/Γ = 1 − sd/ρ, so λ_r = sd/ρ: the normal speed falls linearly
-to 0 at contact and changes sign inside (penetration pushes the robot out).
+to 0 at contact and changes sign inside (penetration pushes the robot out). Two options keep
+that property (n·M u = λ_r n·u) and are off by default: ``basis="reference"`` takes r from the
+obstacle's reference point, r = (x − B_ref)/ρ, with E's other columns still tangent to the
+surface (Huber et al. 2019), which turns the stable stagnation points of flat faces into
+saddles; ``influence`` fades 1/Γ out smoothly at a given distance.
 
 Several obstacles (the paper leaves this open; see ``docs/modulation.md``): the per-obstacle
 matrices are multiplied in the order of decreasing distance, the nearest obstacle applied last,
 so the obstacle the robot touches always gets an exact zero normal speed; a final speed
 *guard* scales the velocity down (never turns it) where the product would approach any other
 obstacle faster than that obstacle's own modulation allows. The *tail effect* (slowing down
-while moving away from an obstacle) is removed by default: λ_r = 1 when r·u ≥ 0.
+while moving away from an obstacle) is removed by default as in Khansari-Zadeh & Billard
+(2012): M_j = I wherever n_j·u ≥ 0, so an outward motion is never bent, slowed or (inside an
+obstacle, where λ_r < 0) turned back in.
 
 Distances come from an exact, vectorised point-to-polygon kernel in 2D (:class:`PlanarClearance`)
 and from :class:`~lyapunov_policy.geometry.TranslationalClearance` in 3D; both treat the robot
@@ -62,7 +68,8 @@ class ModulationSettings:
 
     margin: float = 0.0  # m; obstacles are grown by this much: Γ = 1 (contact) at sd = margin
     basis: str = "normal"  # E's first vector: "normal" (the paper) or "reference" (x − x_ref)
-    tail_effect: bool = False  # True: also slow the normal speed when moving away (plain M)
+    influence: float | None = None  # m; fade 1/Γ to 0 at sd − margin = influence (None: eq. 15)
+    tail_effect: bool = False  # True: modulate outside even when moving away (False: M = I then)
     guard: bool = True  # scale the speed down where the product approaches a non-nearest obstacle
     max_inverse_gamma: float = 100.0  # cap on 1/Γ (deep penetration, coinciding references)
     respect_velocity_limit: bool = True  # scale the result down (never up) to the scene's limit
@@ -76,6 +83,10 @@ class ModulationSettings:
             raise GeometryError(
                 f"modulation margin must be a finite number >= 0, got {self.margin}"
             )
+        if self.influence is not None and not (
+            math.isfinite(self.influence) and self.influence > 0
+        ):
+            raise GeometryError(f"influence must be a finite distance > 0, got {self.influence}")
         if not (math.isfinite(self.max_inverse_gamma) and self.max_inverse_gamma >= 1.0):
             raise GeometryError(
                 f"max_inverse_gamma must be a finite number >= 1, got {self.max_inverse_gamma}"
@@ -225,16 +236,29 @@ def clearance_kernel(scene: Scene) -> DistanceFn:
 
 
 def inverse_gamma(
-    sd: FloatArray, rho: FloatArray, margin: float = 0.0, cap: float = 100.0
+    sd: FloatArray,
+    rho: FloatArray,
+    margin: float = 0.0,
+    cap: float = 100.0,
+    influence: float | None = None,
 ) -> FloatArray:
     """1/Γ = (ρ − (sd − margin)) / ρ (eq. 15 inverted), clipped to [0, cap].
 
     Computing 1/Γ instead of Γ keeps everything finite: sd → ρ (far away) gives 1/Γ → 0, i.e.
     M → I, and coinciding references (ρ → 0, only possible deep inside an obstacle) hit the cap.
+    With ``influence`` (m), 1/Γ is faded out by a smoothstep between sd − margin = 0 and
+    ``influence``: 1/Γ · (1 − 3s² + 2s³), s = (sd − margin)/influence clipped to [0, 1]. Near
+    contact the factor is 1 − O(s²), so λ_r = sd/ρ + O(sd²); everywhere λ_r ≤ sd (1/ρ + 3/D),
+    which keeps the one-step Euler bound with ρ replaced by 1/(1/ρ + 3/D).
     """
+    sd_m = sd - margin
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = (rho - (sd - margin)) / np.maximum(rho, _RHO_EPS)
-    return np.clip(inv, 0.0, cap)
+        inv = (rho - sd_m) / np.maximum(rho, _RHO_EPS)
+    inv = np.clip(inv, 0.0, cap)
+    if influence is not None:
+        t = np.clip(sd_m / influence, 0.0, 1.0)
+        inv *= 1.0 - t * t * (3.0 - 2.0 * t)
+    return inv
 
 
 def modulate(
@@ -276,7 +300,8 @@ def modulate(
         away = un >= 0.0
         if settings.tail_effect:
             away &= sd_m[rows, j] < 0.0  # never turn an outward motion inward while inside
-        lam_r = np.where(away, 1.0, lam_r)
+        lam_r = np.where(away, 1.0, lam_r)  # moving away: M_j = I
+        lam_e = np.where(away, 1.0, lam_e)
         u *= lam_e[:, None]
         if directions is None:
             u += ((lam_r - lam_e) * un)[:, None] * n
@@ -297,7 +322,7 @@ def modulate(
 def _guard(
     u: FloatArray, sd_m: FloatArray, normals: FloatArray, lam_r: FloatArray, speed: FloatArray
 ) -> None:
-    """Scale u (B, d) in place so that r_j·u ≥ −λ_r,j · speed for every obstacle j outside.
+    """Scale u (B, d) in place so that n_j·u ≥ −λ_r,j · speed for every obstacle j outside.
 
     With sd convex, one Euler step then keeps sd_j − margin ≥ (sd_j − margin)(1 − dt·speed/ρ_j)
     > 0 for every obstacle, not only the nearest (for which the product already ensures it).
@@ -476,7 +501,7 @@ class ModulatedPolicy(Policy):
         diff = x[:, None, :] - self._references[None]  # (B, J, d) robot ref − obstacle ref
         rho = np.sqrt(np.einsum("bjd,bjd->bj", diff, diff))  # (B, J) m
         s = self.settings
-        inv = inverse_gamma(sd, rho, s.margin, s.max_inverse_gamma)
+        inv = inverse_gamma(sd, rho, s.margin, s.max_inverse_gamma, s.influence)
         if s.basis == "normal":
             return inv, None
         return inv, diff / np.maximum(rho, _RHO_EPS)[..., None]
@@ -503,17 +528,22 @@ class ModulatedPolicy(Policy):
         u0, u1 = self.policy._velocity(x)[0].tolist()
         x0, x1 = float(x[0, 0]), float(x[0, 1])
         contacts = self._planar.single(x0, x1)
-        margin, cap = s.margin, s.max_inverse_gamma
+        margin, cap, influence = s.margin, s.max_inverse_gamma, s.influence
         reference = s.basis == "reference"
         sdm, nx_l, ny_l, inv, dirs = [], [], [], [], []
         for (d, nx, ny), cx, cy in zip(contacts, self._ref_xl, self._ref_yl, strict=True):
             rx, ry = x0 - cx, x1 - cy
             rho = math.sqrt(rx * rx + ry * ry)
             g = (rho - (d - margin)) / max(rho, _RHO_EPS)
+            g = 0.0 if g < 0.0 else (cap if g > cap else g)
+            if influence is not None:
+                t = (d - margin) / influence
+                t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+                g *= 1.0 - t * t * (3.0 - 2.0 * t)
             sdm.append(d - margin)
             nx_l.append(nx)
             ny_l.append(ny)
-            inv.append(0.0 if g < 0.0 else (cap if g > cap else g))
+            inv.append(g)
             if reference:
                 rho = max(rho, _RHO_EPS)
                 dirs.append((rx / rho, ry / rho))
@@ -523,8 +553,9 @@ class ModulatedPolicy(Policy):
             nx, ny, g = nx_l[j], ny_l[j], inv[j]
             lam_e = 1.0 + g
             un = u0 * nx + u1 * ny
-            away = un >= 0.0 and (not s.tail_effect or sdm[j] < 0.0)
-            lam_r = 1.0 if away else 1.0 - g
+            if un >= 0.0 and (not s.tail_effect or sdm[j] < 0.0):
+                continue  # moving away: M_j = I
+            lam_r = 1.0 - g
             rx, ry, a = nx, ny, un
             if reference:
                 rx, ry = dirs[j]
@@ -553,6 +584,11 @@ class ModulatedPolicy(Policy):
 
     # -- persistence --------------------------------------------------------------------------
     def state(self) -> tuple[dict[str, FloatArray], dict[str, Any]]:
+        if not self.scene.source:
+            raise ModelFileError(
+                f"cannot save a policy modulated around scene {self.scene.name!r}: the scene "
+                "has no TOML source (load it with load_scene or parse_scene)"
+            )
         tensors, config = self.policy.state()
         return (
             {f"inner.{k}": v for k, v in tensors.items()},

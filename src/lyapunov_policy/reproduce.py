@@ -51,6 +51,10 @@ class ReproduceSettings:
     seds: dict[str, Any] = field(default_factory=dict)  # overrides for fit_seds
     evaluation: dict[str, Any] = field(default_factory=dict)  # overrides for EvaluateSettings
     collect: dict[str, Any] = field(default_factory=dict)  # overrides for collect()
+    # ModulationSettings overrides; without "influence" the modulation fades out over
+    # 10% of the scene size (eq. 15 alone bends the flow far from long obstacles and out of the
+    # workspace: docs/modulation.md). Pass {"influence": None} for the paper's unbounded form.
+    modulation: dict[str, Any] = field(default_factory=dict)
     field_resolution: int = 150  # grid resolution of the field figures
 
 
@@ -210,18 +214,21 @@ def reproduce(
     )
 
     ev_settings = EvaluateSettings(**{"seed": s.seed, **s.evaluation})
+    modulation = {"influence": 0.1 * sc.scale, **s.modulation}
     evaluations: dict[str, Evaluation] = {}
     for method, policy in policies.items():
         for avoid in (False, True):
             label = f"{method}{'+avoid' if avoid else ''}"
             t = time.perf_counter()
             _say(f"evaluating {label}", progress)
-            evaluations[label] = evaluate(policy, sc, val_demos, avoid=avoid, settings=ev_settings)
+            evaluations[label] = evaluate(
+                policy, sc, val_demos, avoid=avoid, settings=ev_settings, modulation=modulation
+            )
             times[f"evaluate_{label}_s"] = time.perf_counter() - t
             _say(_one_line(evaluations[label]), progress)
 
     t = time.perf_counter()
-    files = _figures(sc, demos, val_demos, policies, evaluations, out, s)
+    files = _figures(sc, demos, val_demos, policies, evaluations, out, s, modulation)
     times["figures_s"] = time.perf_counter() - t
 
     metrics = {
@@ -247,6 +254,7 @@ def reproduce(
             "lyapunov": s.lyapunov,
             "seds": s.seds,
             "evaluation": ev_settings.__dict__,
+            "modulation": modulation,
         },
     }
     write_text(out / "metrics.json", json.dumps(metrics, indent=2, default=_json_default))
@@ -288,6 +296,7 @@ def _figures(
     evaluations: dict[str, Evaluation],
     out: Path,
     s: ReproduceSettings,
+    modulation: dict[str, Any],
 ) -> list[Path]:
     from .plotting.demos import plot_demonstrations
     from .plotting.evaluation import mse_boxplot, value_along_trajectories
@@ -310,6 +319,7 @@ def _figures(
                 rollouts=ev.rollouts["validation"],
                 resolution=s.field_resolution,
                 title=f"{scene.name}: {method} with obstacle avoidance",
+                **modulation,
             )
             save_figure(ax.figure, str(out / f"field_{method}.png"))
             files.append(out / f"field_{method}.png")

@@ -177,6 +177,7 @@ def rollout(
     steps: int | None = None,
     tolerance: float | None = None,
     record: bool = True,
+    track_value: bool = True,
 ) -> Rollouts:
     """Integrate ``policy`` from every start (B, d) with explicit Euler, all at once.
 
@@ -185,7 +186,9 @@ def rollout(
     returns a non-finite velocity (``diverged``). Each step evaluates the policy and the
     obstacle distances only for the runs still moving; a :class:`ModulatedPolicy` on the same
     scene shares its distance query with the bookkeeping. With ``record=False`` only the
-    per-run summaries are kept (memory O(B) instead of O(B·T)).
+    per-run summaries are kept (memory O(B) instead of O(B·T)). With ``track_value=False`` V
+    is not evaluated (``values`` is None, ``max_value_increase`` NaN): a policy whose V costs
+    a second network pass then runs up to twice as fast.
     """
     ev = scene.evaluation
     dt = float(ev.dt if dt is None else dt)
@@ -229,9 +232,9 @@ def rollout(
     if record:
         traj = np.empty((steps + 1, b, d))
         vel = np.zeros((steps, b, d))
-        vals = np.empty((steps + 1, b))
+        vals = np.empty((steps + 1, b)) if track_value else None
         traj[0] = x
-    evaluate = _evaluator(policy, scene)
+    evaluate = _evaluator(policy, scene, track_value)
 
     active = np.flatnonzero(reached_step < 0)
     k = 0
@@ -268,8 +271,11 @@ def rollout(
     if traj is not None and k < steps:
         traj[k + 1 :] = x  # every run has stopped: the rest repeats the final positions
     # The final position of every run has not been evaluated yet (one batched call for all).
-    final_value = np.asarray(policy._value(x), dtype=np.float64)
-    max_rise = np.fmax(max_rise, np.where(last_eval >= 0, final_value - value, -np.inf))
+    if track_value:
+        final_value = np.asarray(policy._value(x), dtype=np.float64)
+        max_rise = np.fmax(max_rise, np.where(last_eval >= 0, final_value - value, -np.inf))
+    else:
+        max_rise[:] = np.nan
     if vals is not None:
         later = np.arange(steps + 1)[:, None] > last_eval[None, :]  # (T+1, B)
         vals[later] = np.broadcast_to(final_value, vals.shape)[later]
@@ -304,19 +310,29 @@ def rollout(
 Evaluator = Callable[[FloatArray], tuple[FloatArray, FloatArray, FloatArray]]
 
 
-def _evaluator(policy: Policy, scene: Scene) -> Evaluator:
-    """x (B, d) -> (velocities (B, d), V (B,), signed distances (B, n_obs)) for one step.
+def _evaluator(policy: Policy, scene: Scene, track_value: bool) -> Evaluator:
+    """x (B, d) -> (velocities (B, d), V (B,) or NaN, signed distances (B, n_obs)) for a step.
 
-    A :class:`ModulatedPolicy` on the same scene already computes the distances; a policy with
-    ``velocity_and_value`` gives both in one pass (see
-    :func:`~lyapunov_policy.modulation.velocity_and_value`).
+    A :class:`ModulatedPolicy` on the same scene (the same object or the same TOML text)
+    already computes the distances; a policy with ``velocity_and_value`` gives both in one pass
+    (see :func:`~lyapunov_policy.modulation.velocity_and_value`).
     """
-    if isinstance(policy, ModulatedPolicy) and policy.scene is scene:
-        return policy.velocity_value_and_distances
+    shared = isinstance(policy, ModulatedPolicy) and (
+        policy.scene is scene or (bool(scene.source) and policy.scene.source == scene.source)
+    )  # the same geometry: the policy's own distance query serves the bookkeeping
     distances = clearance_kernel(scene)
 
     def evaluate(x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        v, value = velocity_and_value(policy, x)
+        if shared:
+            assert isinstance(policy, ModulatedPolicy)
+            if track_value:
+                return policy.velocity_value_and_distances(x)
+            v, sd = policy.velocity_and_distances(x)
+            return v, np.full(len(x), np.nan), sd
+        if track_value:
+            v, value = velocity_and_value(policy, x)
+        else:
+            v, value = policy._velocity(x), np.full(len(x), np.nan)
         return v, value, distances(x)[0]
 
     return evaluate

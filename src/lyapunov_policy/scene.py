@@ -29,7 +29,7 @@ else:  # pragma: no cover - exercised on Python 3.10 only
 
 FloatArray = NDArray[np.float64]
 
-BUILTIN_SCENES = ("hallway", "cross")
+BUILTIN_SCENES = ("hallway", "cross", "shelf")
 
 
 @dataclass(frozen=True)

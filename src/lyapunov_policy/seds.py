@@ -5,9 +5,9 @@ The model is a mixture of linear systems that all share the goal x* as their equ
     f(x) = Σ_k h_k(x) A_k (x − x*),      h_k(x) = π_k N(x; μ_k, Σ_k) / Σ_j π_j N(x; μ_j, Σ_j),
 
 h_k the responsibilities of a Gaussian mixture over positions. With A_k + A_kᵀ ≺ 0 for every k
-(Theorem 1 of the SEDS paper, with b_k = −A_k x*) the system is globally asymptotically stable
-at x* with the quadratic Lyapunov function V(x) = (x − x*)ᵀ(x − x*): V̇ = 2 Σ_k h_k eᵀ A_k e < 0
-for every e = x − x* ≠ 0, because the h_k are non-negative and sum to one.
+(the SEDS paper's sufficient conditions, with b_k = −A_k x*) the system is globally
+asymptotically stable at x* with the quadratic Lyapunov function V(x) = (x − x*)ᵀ(x − x*):
+V̇ = 2 Σ_k h_k eᵀ A_k e < 0 for every e = x − x* ≠ 0, as the h_k are non-negative and sum to one.
 
 Fitting (:func:`fit_seds`):
 
@@ -18,7 +18,8 @@ Fitting (:func:`fit_seds`):
    a per-axis scale would not preserve it in general, which is why none is used.
 2. Initialise a Gaussian mixture on the joint normalised data (ξ, η) (scikit-learn, seeded);
    its position marginals give π_k, μ_k, Σ_k, and the A_k start from a joint least-squares fit
-   of η ≈ Σ_k h_k(ξ) A_k ξ, projected onto the stable set.
+   of η ≈ Σ_k h_k(ξ) A_k ξ, projected onto the stable set. With ``restarts`` > 1, several such
+   initialisations are each optimised and the lowest J wins (the objective is non-convex).
 3. Minimise the MSE objective of the SEDS paper, J = (1/N) Σ_n ‖η̂(ξ_n) − η_n‖² (the paper's
    1/(2T) Σ‖·‖² up to a constant factor), over all parameters at once with L-BFGS (SciPy, with
    torch float64 gradients). The stability constraints hold *by construction* of the
@@ -31,8 +32,8 @@ Fitting (:func:`fit_seds`):
    L_k, C_k lower triangular, S_k strictly upper triangular. δ (``stability_margin``) and ε
    (``covariance_floor``) are in normalised units.
 
-The likelihood objective of the SEDS paper is not implemented; the MSE one is the paper's
-recommendation for accuracy of the reproduced velocities.
+The likelihood objective of the SEDS paper is not implemented: the MSE objective measures
+directly what the evaluation compares, the reproduced velocities.
 """
 
 from __future__ import annotations
@@ -61,8 +62,9 @@ class SEDSSettings:
     bic_points: int = 4000  # points subsampled for the BIC model selection
     init_points: int = 10000  # points subsampled for the GMM initialisation
     fit_points: int = 20000  # points subsampled for the MSE optimisation (all when fewer)
-    gmm_restarts: int = 1  # scikit-learn GaussianMixture n_init for the initialisation
-    max_iterations: int = 500  # L-BFGS iteration budget
+    restarts: int = 1  # independent GMM initialisations, each fully optimised; the best wins
+    gmm_restarts: int = 1  # scikit-learn GaussianMixture n_init for each initialisation
+    max_iterations: int = 1000  # L-BFGS iteration budget
     tolerance: float = 1e-7  # L-BFGS stops when an iteration lowers J by less than this (J ~ 1)
     gradient_tolerance: float = 1e-8  # L-BFGS stops when the largest |∂J/∂θ| falls below this
     threads: int = 1  # BLAS / torch threads during the fit (small arrays: 1 avoids overhead)
@@ -71,6 +73,26 @@ class SEDSSettings:
     goal_tolerance: float = 0.02  # max trajectory-end distance from x*, fraction of data extent
     max_speed: float | None = None  # m/s; None: the scene's velocity limit, else demo speeds
     taper_radius: float | None = None  # m; None: 5% of the scene / demonstration extent
+
+
+def _check_settings(s: SEDSSettings) -> SEDSSettings:
+    checks = [
+        (s.max_components >= 1, f"max_components must be >= 1, got {s.max_components}"),
+        (min(s.bic_points, s.init_points, s.fit_points) >= 1, "the *_points caps must be >= 1"),
+        (s.restarts >= 1 and s.gmm_restarts >= 1, "restarts and gmm_restarts must be >= 1"),
+        (s.max_iterations >= 1, f"max_iterations must be >= 1, got {s.max_iterations}"),
+        (s.tolerance >= 0 and s.gradient_tolerance >= 0, "tolerances must be >= 0"),
+        (s.threads >= 1, f"threads must be >= 1, got {s.threads}"),
+        (s.covariance_floor > 0, f"covariance_floor must be > 0, got {s.covariance_floor}"),
+        (s.stability_margin > 0, f"stability_margin must be > 0, got {s.stability_margin}"),
+        (s.goal_tolerance >= 0, "goal_tolerance must be >= 0 (inf: no check)"),
+        (s.max_speed is None or s.max_speed > 0, "max_speed must be > 0 or None"),
+        (s.taper_radius is None or s.taper_radius > 0, "taper_radius must be > 0 or None"),
+    ]
+    for ok, msg in checks:
+        if not ok:
+            raise TrainingError(f"SEDSSettings: {msg}")
+    return s
 
 
 # ---------------------------------------------------------------------------------------------
@@ -111,8 +133,8 @@ class SEDSPolicy(Policy):
         ):
             if arr.shape != shape:
                 raise ValueError(f"SEDSPolicy: {name} has shape {arr.shape}, expected {shape}")
-        if k == 0 or np.any(self.priors <= 0) or not np.isclose(self.priors.sum(), 1.0):
-            raise ValueError("SEDSPolicy: priors must be positive and sum to 1")
+        if k == 0 or np.any(self.priors < 0) or not np.isclose(self.priors.sum(), 1.0):
+            raise ValueError("SEDSPolicy: priors must be >= 0 and sum to 1")
         arrays = (self.goal, self.priors, self.means, self.covariances, self._A)
         if not all(np.all(np.isfinite(a)) for a in arrays):
             raise ValueError("SEDSPolicy: the parameters contain NaN or infinite values")
@@ -128,8 +150,11 @@ class SEDSPolicy(Policy):
         eye = np.broadcast_to(np.eye(d), chol.shape)
         self._chol_inv = np.linalg.solve(chol, eye)  # (K, d, d) L_k⁻¹
         diag = np.diagonal(chol, axis1=1, axis2=2)  # (K, d)
-        # log π_k − ½ log det Σ_k (the (2π)^(d/2) factor cancels in h_k)
-        self._log_weight = np.log(self.priors) - np.sum(np.log(diag), axis=1)  # (K,)
+        # log π_k − ½ log det Σ_k (the (2π)^(d/2) factor cancels in h_k); a prior that
+        # underflowed to 0 gives −inf: that component never takes part
+        with np.errstate(divide="ignore"):
+            log_prior = np.log(self.priors)
+        self._log_weight = log_prior - np.sum(np.log(diag), axis=1)  # (K,)
         self.speed = speed
         self.settings = dict(settings or {})
 
@@ -286,7 +311,7 @@ def fit_seds(
     physical units (0 by construction; checked); ``info`` the MSEs, K and where it came from.
     """
     t0 = time.perf_counter()
-    cfg = build_settings(SEDSSettings, settings, **overrides)
+    cfg = _check_settings(build_settings(SEDSSettings, settings, **overrides))
     import torch
     from threadpoolctl import threadpool_limits
 
@@ -356,42 +381,29 @@ def _fit(
             "choose components <= the number of points"
         )
 
-    # -- initialisation ---------------------------------------------------------------------
-    from sklearn.mixture import GaussianMixture
-
-    init_idx = _subsample(n_points, cfg.init_points, rng)
-    joint = np.hstack([xi[init_idx], eta[init_idx]])  # (n, 2d)
-    gmm = GaussianMixture(
-        k,
-        covariance_type="full",
-        random_state=seed,
-        reg_covar=1e-6,
-        n_init=cfg.gmm_restarts,
-        max_iter=200,
-    )
-    gmm.fit(joint)
-    priors0 = np.maximum(gmm.weights_, 1e-8)
-    priors0 = priors0 / priors0.sum()
-    means0 = gmm.means_[:, :d].copy()
-    covs0 = gmm.covariances_[:, :d, :d].copy()
-
+    # -- initialisation and optimisation, best of ``restarts`` -------------------------------
     fit_idx = _subsample(n_points, cfg.fit_points, rng)
+    init_idx = _subsample(n_points, cfg.init_points, rng)
     xi_fit, eta_fit = xi[fit_idx], eta[fit_idx]
-    h0 = _responsibilities_np(xi_fit, priors0, means0, covs0 + cfg.covariance_floor * np.eye(d))
-    A0 = _least_squares_A(xi_fit, eta_fit, h0)
-    theta0 = _pack(priors0, means0, covs0, A0, cfg)
-
-    # -- optimisation ---------------------------------------------------------------------------
     objective = _Objective(xi_fit, eta_fit, k, d, cfg)
-    mse_init = objective.mse(theta0)
-    history: list[dict[str, float]] = []
-    res = _minimise(objective, theta0, cfg, history, progress)
-    theta = res.x
-    mse = objective.mse(theta)
-    if not np.isfinite(mse):
-        raise TrainingError("SEDS: the objective became non-finite during the optimisation")
-    if mse > mse_init:  # L-BFGS never accepts an increase; guard against a bad restart anyway
-        theta, mse = theta0, mse_init
+    best: tuple[float, float, FloatArray, Any, list[dict[str, float]]] | None = None
+    restart_mse: list[float] = []
+    for r in range(cfg.restarts):
+        theta0 = _initial_theta(xi[init_idx], eta[init_idx], xi_fit, eta_fit, k, cfg, seed, r)
+        mse_init = objective.mse(theta0)
+        history: list[dict[str, float]] = []
+        label = f"SEDS L-BFGS {r + 1}/{cfg.restarts}" if cfg.restarts > 1 else "SEDS L-BFGS"
+        res = _minimise(objective, theta0, cfg, history, progress, label)
+        theta, mse = res.x, objective.mse(res.x)
+        if not np.isfinite(mse):
+            raise TrainingError("SEDS: the objective became non-finite during the optimisation")
+        if mse > mse_init:  # L-BFGS never accepts an increase; guard against a bad run anyway
+            theta, mse = theta0, mse_init
+        restart_mse.append(float(mse))
+        if best is None or mse < best[0]:
+            best = (mse, mse_init, theta, res, history)
+    assert best is not None  # restarts >= 1 is checked by the settings
+    mse, mse_init, theta, res, history = best
 
     priors, means_n, covs_n, A_n = _unpack_np(theta, k, d, cfg)
     A_phys = (s_v / s_x) * A_n
@@ -418,7 +430,8 @@ def _fit(
         "bic": bics,
         "objective": "mse",
         "mse_normalised": float(mse),  # J on the optimised points (velocity scale s_v = 1)
-        "mse_initial_normalised": float(mse_init),
+        "mse_initial_normalised": float(mse_init),  # of the restart that won
+        "restart_mse_normalised": restart_mse,
         "mse": mse_all_phys,  # mean ‖f(x_n) − v_n‖² over all demonstrated points, (m/s)²
         "relative_mse": mse_all_phys / s_v**2,  # the same, divided by the mean ‖v_n‖²
         "position_scale": s_x,
@@ -480,6 +493,44 @@ def _check_data(
             f"{tol:.4g} = goal_tolerance {cfg.goal_tolerance} × data extent {extent:.4g}); "
             "SEDS needs every demonstration to end at the one goal x*"
         )
+
+
+def _initial_theta(
+    xi_init: FloatArray,
+    eta_init: FloatArray,
+    xi_fit: FloatArray,
+    eta_fit: FloatArray,
+    k: int,
+    cfg: SEDSSettings,
+    seed: int,
+    restart: int,
+) -> FloatArray:
+    """θ of restart ``restart``: a GMM on the joint normalised data (ξ, η), then A_k.
+
+    Restart 0 uses scikit-learn's k-means initialisation seeded by ``seed``; later restarts use
+    k-means++ seeded by ``seed + restart`` (more diverse starting points: the MSE objective is
+    non-convex and different GMMs lead to different local minima).
+    """
+    from sklearn.mixture import GaussianMixture
+
+    d = xi_init.shape[1]
+    gmm = GaussianMixture(
+        k,
+        covariance_type="full",
+        random_state=seed + restart,
+        reg_covar=1e-6,
+        n_init=cfg.gmm_restarts,
+        max_iter=200,
+        init_params="kmeans" if restart == 0 else "k-means++",
+    )
+    gmm.fit(np.hstack([xi_init, eta_init]))
+    priors = np.maximum(gmm.weights_, 1e-8)
+    priors = priors / priors.sum()
+    means = gmm.means_[:, :d].copy()
+    covs = gmm.covariances_[:, :d, :d].copy()
+    h = _responsibilities_np(xi_fit, priors, means, covs + cfg.covariance_floor * np.eye(d))
+    A = _least_squares_A(xi_fit, eta_fit, h)
+    return _pack(priors, means, covs, A, cfg)
 
 
 def _subsample(n: int, cap: int, rng: np.random.Generator) -> NDArray[np.int64]:
@@ -645,11 +696,12 @@ def _minimise(
     cfg: SEDSSettings,
     history: list[dict[str, float]],
     progress: bool,
+    label: str,
 ) -> Any:
     from scipy.optimize import minimize
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=cfg.max_iterations, desc="SEDS L-BFGS", disable=not progress, leave=False)
+    bar = tqdm(total=cfg.max_iterations, desc=label, disable=not progress, leave=False)
 
     def callback(xk: FloatArray) -> None:
         if objective.last_x is not None and np.array_equal(xk, objective.last_x):

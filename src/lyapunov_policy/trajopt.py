@@ -101,6 +101,7 @@ class TrajOptSettings:
     graph_step: float | None = None  # occupancy grid cell, m; None: scale/150 (2D), scale/40 (3D)
     verify_samples: int = 8  # coal sub-samples per segment (between its end points)
     mu_strategy: str = "adaptive"  # IPOPT barrier update ("adaptive": ~half the iterations)
+    mu_oracle: str = "probing"  # adaptive mu oracle ("probing": ~15 % faster than the default)
 
 
 def trajopt_settings(base: TrajOptSettings | None = None, **overrides: Any) -> TrajOptSettings:
@@ -114,6 +115,11 @@ def trajopt_settings(base: TrajOptSettings | None = None, **overrides: Any) -> T
     if s.mu_strategy not in ("adaptive", "monotone"):
         raise TrajOptError(
             f"TrajOptSettings.mu_strategy must be 'adaptive' or 'monotone', got {s.mu_strategy!r}"
+        )
+    if s.mu_oracle not in ("probing", "quality-function", "loqo"):
+        raise TrajOptError(
+            "TrajOptSettings.mu_oracle must be 'probing', 'quality-function' or 'loqo', "
+            f"got {s.mu_oracle!r}"
         )
     if s.via_points is not None and s.via_points < 2:
         raise TrajOptError(f"TrajOptSettings.via_points must be >= 2, got {s.via_points}")
@@ -153,10 +159,11 @@ class TrajOptResult:
     solver_success: bool  # IPOPT's own verdict
     iterations: int  # IPOPT iterations
     solve_time: float  # s, wall time of IPOPT
-    total_time: float  # s, initial guess + IPOPT + verification
+    total_time: float  # s, wall time of the whole plan: initial guess + IPOPT + verification
     verification: Verification
     formulation: str = "segment"
-    info: dict[str, Any] = field(default_factory=dict)
+    cpu_time: float = 0.0  # s, CPU time of this process for the whole plan
+    info: dict[str, Any] = field(default_factory=dict)  # objective, path_length (m)
 
     @property
     def success(self) -> bool:
@@ -553,6 +560,7 @@ class Planner:
             "ipopt.tol": float(self.settings.tol),
             "ipopt.constr_viol_tol": float(self.settings.constr_viol_tol),
             "ipopt.mu_strategy": self.settings.mu_strategy,
+            "ipopt.mu_oracle": self.settings.mu_oracle,
         }
         self._solver = ca.nlpsol("trajopt", "ipopt", nlp, opts)
         # CasADi reshapes column-major: all x[:, 0], then all x[:, 1], ...
@@ -586,29 +594,45 @@ class Planner:
         return a, b
 
     def plan(self, start: ArrayLike, dt: float | None = None) -> TrajOptResult:
-        """Solve from ``start`` (d,) with time step ``dt`` (s; None: :meth:`default_dt`)."""
-        t0 = time.perf_counter()
+        """Solve from ``start`` (d,) with time step ``dt`` (s; None: :meth:`default_dt`).
+
+        Raises :class:`StartError` for a bad start; every solver outcome (infeasible, iteration
+        limit, no grid path, CasADi error) comes back as a failed result with its status.
+        """
+        t0, c0 = time.perf_counter(), time.process_time()
         x0 = self.check_start(start)
         step_dt = float(dt) if dt is not None else self.default_dt(x0)
         if not (step_dt > 0 and math.isfinite(step_dt)):
             raise TrajOptError(f"dt must be a positive number of seconds, got {dt!r}")
-        guess = self.initial_guess(x0)
+        fields = self._solve(x0, step_dt)
+        return TrajOptResult(
+            start=x0,
+            dt=step_dt,
+            formulation=self.settings.formulation,
+            total_time=time.perf_counter() - t0,
+            cpu_time=time.process_time() - c0,
+            **fields,
+        )
+
+    def _solve(self, x0: FloatArray, dt: float) -> dict[str, Any]:
+        """The solver-dependent fields of a :class:`TrajOptResult`."""
         N, d = self.N, self.d
         empty = np.zeros((N + 1, d))
+        failed: dict[str, Any] = {
+            "positions": empty,
+            "velocities": empty,
+            "solver_success": False,
+            "iterations": 0,
+            "solve_time": 0.0,
+        }
+        guess = self.initial_guess(x0)
         if guess is None:
-            return TrajOptResult(
-                x0,
-                empty,
-                empty,
-                step_dt,
-                NO_PATH,
-                False,
-                0,
-                0.0,
-                time.perf_counter() - t0,
-                Verification(False, -np.inf, 0, "no collision-free path on the occupancy grid"),
-                self.settings.formulation,
-            )
+            return failed | {
+                "status": NO_PATH,
+                "verification": Verification(
+                    False, -np.inf, 0, "no collision-free path on the occupancy grid"
+                ),
+            }
         if self._J:
             a, b = self._hyperplane_guess(guess)
             ab = np.concatenate([a.reshape(-1, d).ravel(order="F"), b.ravel()])
@@ -617,7 +641,7 @@ class Planner:
         w0 = np.concatenate([guess[1:-1].ravel(order="F"), ab])
         solver = self.solver
         lbg, ubg = self._lbg.copy(), self._ubg.copy()
-        vmax = np.tile(self.scene.velocity_limit * step_dt, N)  # per segment, per axis
+        vmax = np.tile(self.scene.velocity_limit * dt, N)  # per segment, per axis
         lbg[: N * d], ubg[: N * d] = -vmax, vmax
         if self._start_rows:
             # A valid start may sit exactly at d_safe: never ask for more than it has.
@@ -629,19 +653,11 @@ class Planner:
                 sol = solver(x0=w0, p=x0, lbx=self._lbx, ubx=self._ubx, lbg=lbg, ubg=ubg)
             except RuntimeError as exc:  # CasADi raises when IPOPT cannot even start
                 msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "RuntimeError"
-                return TrajOptResult(
-                    x0,
-                    empty,
-                    empty,
-                    step_dt,
-                    f"CasADi_Error: {msg}",
-                    False,
-                    0,
-                    time.perf_counter() - t1,
-                    time.perf_counter() - t0,
-                    Verification(False, -np.inf, 0, "not solved"),
-                    self.settings.formulation,
-                )
+                return failed | {
+                    "status": f"CasADi_Error: {msg}",
+                    "solve_time": time.perf_counter() - t1,
+                    "verification": Verification(False, -np.inf, 0, "not solved"),
+                }
             solve_time = time.perf_counter() - t1
             stats = solver.stats()
         status = str(stats.get("return_status", "unknown"))
@@ -649,28 +665,22 @@ class Planner:
         inner = w[: self._n_x].reshape(N - 1, d, order="F")
         positions = np.vstack([x0, inner, self.scene.goal])
         velocities = np.zeros((N + 1, d))
-        velocities[:-1] = np.diff(positions, axis=0) / step_dt
-        ok = bool(stats.get("success", False)) and status in IPOPT_SUCCESS
-        ver = verify_trajectory(
-            self.scene, positions, velocities, step_dt, self.settings.verify_samples
-        )
-        return TrajOptResult(
-            x0,
-            positions,
-            velocities,
-            step_dt,
-            status,
-            ok,
-            int(stats.get("iter_count", 0)),
-            solve_time,
-            time.perf_counter() - t0,
-            ver,
-            self.settings.formulation,
-            {
+        velocities[:-1] = np.diff(positions, axis=0) / dt
+        return {
+            "positions": positions,
+            "velocities": velocities,
+            "status": status,
+            "solver_success": bool(stats.get("success", False)) and status in IPOPT_SUCCESS,
+            "iterations": int(stats.get("iter_count", 0)),
+            "solve_time": solve_time,
+            "verification": verify_trajectory(
+                self.scene, positions, velocities, dt, self.settings.verify_samples
+            ),
+            "info": {
                 "objective": float(sol["f"]),
                 "path_length": float(np.linalg.norm(np.diff(positions, axis=0), axis=1).sum()),
             },
-        )
+        }
 
 
 _PLANNERS: weakref.WeakKeyDictionary[Scene, dict[TrajOptSettings, Planner]] = (

@@ -11,4 +11,5 @@ COMMAND_MODULES = (
     "rollout",  # rollout, plot-field
     "evaluate",  # evaluate, reproduce
     "lasa",  # lasa
+    "guarantees",  # falsify, certify, refine
 )

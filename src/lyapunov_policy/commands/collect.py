@@ -49,12 +49,16 @@ def _cmd_plot_demos(args: argparse.Namespace) -> int:
 
     demos = load_demonstrations(args.demos)
     scene = scene_of(demos, where=str(args.demos))
-    path = save_demonstrations_plot(demos, args.output, scene, arrows=not args.no_arrows)
+    most = None if args.max_trajectories == 0 else args.max_trajectories
+    path = save_demonstrations_plot(
+        demos, args.output, scene, arrows=not args.no_arrows, max_trajectories=most
+    )
     print(f"wrote {path} ({demos.n_trajectories} demonstrations)")
     return 0
 
 
 def register(sub: Any) -> None:
+    from ..plotting.demos import MAX_TRAJECTORIES
     from ..trajopt import FORMULATIONS
 
     p = sub.add_parser(
@@ -87,4 +91,10 @@ def register(sub: Any) -> None:
     q.add_argument("demos", help="dataset (.npz) written by 'collect'")
     q.add_argument("-o", "--output", required=True, help="figure to write (.png)")
     q.add_argument("--no-arrows", action="store_true", help="lines only")
+    q.add_argument(
+        "--max-trajectories",
+        type=int,
+        default=MAX_TRAJECTORIES,
+        help=f"draw at most this many, evenly spread (default {MAX_TRAJECTORIES}; 0: all)",
+    )
     q.set_defaults(func=_cmd_plot_demos)

@@ -82,6 +82,12 @@ def _common(p: argparse.ArgumentParser) -> None:
         "--margin", type=float, default=None, help="with --avoid: grow the obstacles by this, m"
     )
     p.add_argument(
+        "--influence",
+        type=_positive(float),
+        default=None,
+        help="with --avoid: fade the modulation out at this distance from each obstacle, m",
+    )
+    p.add_argument(
         "--basis",
         choices=("normal", "reference"),
         default=None,
@@ -101,12 +107,15 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any]:
         scene = policy.scene
     else:
         raise ModelFileError(f"{args.model}: a {policy.kind} policy carries no scene; pass --scene")
-    if (args.margin is not None or args.basis is not None) and not args.avoid:
-        raise ModelFileError("--margin and --basis only apply with --avoid")
+    tuned = (args.margin, args.basis, args.influence)
+    if any(t is not None for t in tuned) and not args.avoid:
+        raise ModelFileError("--margin, --basis and --influence only apply with --avoid")
     if args.avoid:
         if isinstance(policy, ModulatedPolicy):
             raise ModelFileError(f"{args.model}: the policy is already modulated; drop --avoid")
-        policy = avoid(policy, scene, margin=args.margin, basis=args.basis)
+        policy = avoid(
+            policy, scene, margin=args.margin, basis=args.basis, influence=args.influence
+        )
     return policy, scene
 
 

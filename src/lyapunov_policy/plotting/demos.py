@@ -15,6 +15,8 @@ from .scene import draw_scene, new_figure, save_figure
 
 #: Arrows drawn at most over the whole figure (dense datasets get sparser arrows).
 MAX_ARROWS = 1200
+#: Trajectories drawn by default; denser datasets show an evenly spread subset (and say so).
+MAX_TRAJECTORIES = 400
 
 
 def scene_of(demos: Demonstrations, where: str = "dataset") -> Scene | None:
@@ -59,8 +61,11 @@ def plot_demonstrations(
     scene: Scene | None = None,
     arrows: bool = True,
     title: str | None = None,
+    max_trajectories: int | None = MAX_TRAJECTORIES,
 ) -> tuple[Any, Any]:
-    """A figure of ``demos`` over ``scene`` (default: the scene stored in the dataset); 2D only."""
+    """A figure of ``demos`` over ``scene`` (default: the scene stored in the dataset); 2D only.
+
+    At most ``max_trajectories`` evenly spread trajectories are drawn (None: all)."""
     if demos.dimension != 2:
         raise DatasetError(f"plot_demonstrations draws 2D datasets, this one is {demos.dimension}D")
     scene = scene if scene is not None else scene_of(demos)
@@ -77,9 +82,14 @@ def plot_demonstrations(
         ax.set_aspect("equal")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
-    draw_demonstrations(ax, demos, arrows=arrows)
+    shown = demos
+    k = demos.n_trajectories
+    if max_trajectories is not None and 0 < max_trajectories < k:
+        shown = demos.subset(np.unique(np.linspace(0, k - 1, max_trajectories).astype(int)))
+    draw_demonstrations(ax, shown, arrows=arrows)
     name = scene.name if scene is not None else "demonstrations"
-    ax.set_title(title if title is not None else f"{name}: {demos.n_trajectories} demonstrations")
+    count = f"{k}" if shown is demos else f"{shown.n_trajectories} of {k}"
+    ax.set_title(title if title is not None else f"{name}: {count} demonstrations")
     return fig, ax
 
 
@@ -88,9 +98,10 @@ def save_demonstrations_plot(
     path: str | os.PathLike[str],
     scene: Scene | None = None,
     arrows: bool = True,
+    max_trajectories: int | None = MAX_TRAJECTORIES,
 ) -> Path:
     """Plot ``demos`` (see :func:`plot_demonstrations`) and save the PNG atomically."""
-    fig, _ = plot_demonstrations(demos, scene, arrows)
+    fig, _ = plot_demonstrations(demos, scene, arrows, max_trajectories=max_trajectories)
     save_figure(fig, str(path))
     return Path(path)
 

@@ -94,8 +94,9 @@ def plot_field(
 
     u = np.ma.masked_array(vel[:, 0].reshape(shape), mask=blocked)
     w = np.ma.masked_array(vel[:, 1].reshape(shape), mask=blocked)
-    speed = np.hypot(u, w)
-    lw = 0.6 + 1.2 * (speed / max(float(speed.max()), 1e-12))
+    speed = np.hypot(vel[:, 0], vel[:, 1]).reshape(shape)
+    top = float(speed[~blocked].max()) if (~blocked).any() else 1.0
+    lw = 0.6 + 1.2 * np.where(blocked, 0.0, speed) / max(top, 1e-12)  # thicker where faster
     ax.streamplot(
         gx, gy, u, w, density=density, color=STREAM_COLOR, linewidth=lw, arrowsize=0.9, zorder=3
     )

@@ -1,0 +1,530 @@
+"""Simulation of the arm in a 3D scene: IK tracking of a task-space policy, contacts, rendering.
+
+A :class:`Simulator` holds a :class:`~lyapunov_policy.robot.RobotModel` and a 3D
+:class:`~lyapunov_policy.scene.Scene`. It is kinematic: each step sets the joint positions that
+damped least-squares IK chose (joint limits and speeds respected) and asks the simulator's own
+collision detection which robot hulls touch which obstacles, an independent check of the
+library's signed distances. :class:`MujocoSimulator` (the default, ``mujoco`` extra) builds its
+MJCF from the project's robot model (one convex mesh per link hull and the payload) and the
+scene's obstacle hulls; it never reads a robot description file.
+
+:func:`track` runs any task-space :class:`~lyapunov_policy.policy.Policy` through IK, with an
+optional push of the payload mid-rollout; :func:`write_gif` and :func:`render_rollout` make an
+animation (headless: ``MUJOCO_GL=egl`` first, then ``osmesa``).
+
+Contacts that are part of the robot's own design are not reported: robot self-contacts, the
+base link (fixed, resting on the table) and the links touching obstacles listed in
+``robot_obstacles`` (the scene's box around the robot's own base, which only the payload must
+keep off).
+"""
+
+from __future__ import annotations
+
+import os
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import LyapunovPolicyError
+from .geometry import ConvexHull
+from .io import atomic_path
+from .policy import Policy
+from .robot import IKSettings, RobotModel, solve_ik
+from .scene import Scene
+from .settings import build_settings
+
+FloatArray = NDArray[np.float64]
+
+
+class SimulationError(LyapunovPolicyError, RuntimeError):
+    """The simulator cannot run: a missing backend, no rendering context, a bad command."""
+
+
+@dataclass(frozen=True)
+class SimContact:
+    """One contact reported by the simulator between a robot hull and an obstacle."""
+
+    step: int  # index of the rollout step it happened at (-1 outside a rollout)
+    robot_part: str  # link name or "payload"
+    obstacle: str  # obstacle name
+    distance: float  # m, < 0: penetration depth; > 0 only within the contact margin
+    position: FloatArray  # (3,) m, world
+
+
+class Simulator(ABC):
+    """A kinematic arm simulator for one scene: set joints, read contacts, render."""
+
+    robot: RobotModel
+    scene: Scene
+
+    @abstractmethod
+    def set_joints(self, q: ArrayLike) -> None:
+        """Move the robot to joint positions q (n,) in rad (within the joint limits)."""
+
+    @property
+    @abstractmethod
+    def joints(self) -> FloatArray:
+        """Current joint positions (n,), rad."""
+
+    @abstractmethod
+    def payload_position(self) -> FloatArray:
+        """World position (3,) of the payload centre as the simulator computes it, m."""
+
+    @abstractmethod
+    def contacts(self, step: int = -1) -> list[SimContact]:
+        """Contacts between robot hulls and obstacles at the current configuration."""
+
+    @abstractmethod
+    def render(self, markers: Sequence[tuple[ArrayLike, str]] = ()) -> NDArray[np.uint8]:
+        """An RGB frame (H, W, 3); ``markers`` are (position (3,), "start"|"goal") spheres."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release backend resources."""
+
+
+# --------------------------------------------------------------------------------------------
+# MuJoCo
+# --------------------------------------------------------------------------------------------
+
+
+def _import_mujoco() -> Any:
+    try:
+        import mujoco
+    except ImportError as exc:
+        raise SimulationError(
+            "the MuJoCo simulator needs the 'mujoco' package: pip install 'lyapunov-policy[sim]'"
+        ) from exc
+    return mujoco
+
+
+def _fmt(a: ArrayLike) -> str:
+    return " ".join(f"{v:.9g}" for v in np.asarray(a, dtype=np.float64).ravel())
+
+
+def _axis_angle_quat(r: FloatArray) -> str:
+    """MJCF quaternion (w x y z) of a rotation matrix (3, 3)."""
+    w = np.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2.0
+    if w > 1e-6:
+        x = (r[2, 1] - r[1, 2]) / (4 * w)
+        y = (r[0, 2] - r[2, 0]) / (4 * w)
+        z = (r[1, 0] - r[0, 1]) / (4 * w)
+    else:  # rotation by pi: pick the largest diagonal
+        i = int(np.argmax(np.diag(r)))
+        v = np.sqrt(np.maximum(0.0, (np.diag(r) + 1.0) / 2.0))
+        v[[j for j in range(3) if j != i]] *= np.sign(r[i, [j for j in range(3) if j != i]])
+        x, y, z = v
+    return _fmt([w, x, y, z])
+
+
+def build_mjcf(robot: RobotModel, scene: Scene, margin: float = 0.0) -> str:
+    """MJCF text of ``robot`` in ``scene``: obstacles as world geoms, one body per link with its
+    hull as a convex mesh, the payload on the flange. Robot geoms collide only with obstacle
+    geoms (contype/conaffinity), with contact ``margin`` (m)."""
+    if scene.dimension != 3:
+        raise SimulationError(f"scene {scene.name!r} is {scene.dimension}D; simulation needs 3D")
+    assets = []
+    world = []
+    for k, obs in enumerate(scene.obstacles):
+        assets.append(f'<mesh name="obs{k}" vertex="{_fmt(obs.hull.world_vertices)}"/>')
+        rgba = "0.55 0.55 0.55 1" if obs.name == "table" else "0.72 0.56 0.38 1"
+        world.append(
+            f'<geom name="obstacle:{obs.name}" type="mesh" mesh="obs{k}" rgba="{rgba}" '
+            f'contype="0" conaffinity="1" margin="{margin:.9g}"/>'
+        )
+    hulls = [*robot.links, robot.payload_hull]
+    names = robot.hull_names
+    for k, h in enumerate(hulls):
+        assets.append(f'<mesh name="hull{k}" vertex="{_fmt(h.world_vertices)}"/>')
+
+    def geom(k: int, rgba: str) -> str:
+        return (
+            f'<geom name="robot:{names[k]}" type="mesh" mesh="hull{k}" rgba="{rgba}" '
+            f'contype="1" conaffinity="0" margin="{margin:.9g}"/>'
+        )
+
+    tb = robot.T_world_base
+    body = (
+        f'<body name="{names[0]}" pos="{_fmt(tb[:3, 3])}" quat="{_axis_angle_quat(tb[:3, :3])}">'
+        + geom(0, "0.85 0.85 0.88 1")
+    )
+    closing = "</body>"
+    for i, j in enumerate(robot.joints):
+        body += (
+            f'<body name="{names[i + 1]}" pos="{_fmt(j.origin)}">'
+            f'<joint name="{j.name}" type="hinge" axis="{_fmt(j.axis)}" '
+            f'range="{j.lower:.9g} {j.upper:.9g}" limited="true"/>'
+            + geom(i + 1, "0.85 0.85 0.88 1")
+        )
+        closing += "</body>"
+    n = robot.n_joints
+    body += geom(n + 1, "0.95 0.45 0.1 1")
+    body += f'<site name="payload_centre" pos="{_fmt(robot.payload.offset)}" size="0.002"/>'
+    world.append(body + closing)
+    lo, hi = scene.lower, scene.upper
+    centre = (lo + hi) / 2
+    top_light = _fmt(centre + np.array([0.0, 0.0, 1.0]))
+    side_light = _fmt(centre + np.array([-0.6, -0.6, 0.8]))
+    return f"""<mujoco model="{robot.name}_{scene.name}">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{scene.evaluation.dt:.9g}"/>
+  <visual><global offwidth="1280" offheight="960"/></visual>
+  <asset>{"".join(assets)}</asset>
+  <worldbody>
+    <light pos="{top_light}" dir="0 0 -1" diffuse="0.8 0.8 0.8"/>
+    <light pos="{side_light}" dir="0.6 0.6 -0.8" diffuse="0.4 0.4 0.4"/>
+    {"".join(world)}
+  </worldbody>
+</mujoco>"""
+
+
+def _gl_backend() -> str:
+    """Choose MuJoCo's headless OpenGL backend before mujoco is first imported (it reads
+    ``MUJOCO_GL`` once, at import): a value the user set wins; else EGL when libEGL is present,
+    else OSMesa when libOSMesa is, else MuJoCo's default (GLFW, which needs a display)."""
+    import ctypes.util
+
+    if "MUJOCO_GL" not in os.environ:
+        for backend, lib in (("egl", "EGL"), ("osmesa", "OSMesa")):
+            if ctypes.util.find_library(lib):
+                os.environ["MUJOCO_GL"] = backend
+                break
+    return os.environ.get("MUJOCO_GL", "glfw")
+
+
+# At import, so that the choice precedes any ``import mujoco`` made after this module.
+GL_BACKEND = _gl_backend()
+
+
+class MujocoSimulator(Simulator):
+    """Kinematic MuJoCo simulation of ``robot`` in ``scene`` (see :func:`build_mjcf`).
+
+    ``margin`` (m) makes MuJoCo report pairs closer than it (distance > 0); the default 0
+    reports touching and penetrating pairs only. ``robot_obstacles`` are obstacles that belong
+    to the robot (contacts of its links with them are self-contacts; the payload's count).
+    ``width``/``height`` (pixels) and ``camera`` (lookat (3,), distance m, azimuth and elevation
+    in degrees) set the rendering.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        scene: Scene,
+        margin: float = 0.0,
+        robot_obstacles: Sequence[str] = ("robot_base",),
+        width: int = 480,
+        height: int = 360,
+        camera: tuple[ArrayLike, float, float, float] | None = None,
+    ) -> None:
+        mujoco = _import_mujoco()
+        self._mj = mujoco
+        self.robot = robot
+        self.scene = scene
+        self.xml = build_mjcf(robot, scene, margin)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        self.width, self.height = int(width), int(height)
+        centre = (scene.lower + scene.upper) / 2
+        self.camera = camera or (centre - [0.02, 0.0, 0.04], 0.8, 55.0, -22.0)
+        self._renderer: Any = None
+        geom_names = [self.model.geom(i).name for i in range(self.model.ngeom)]
+        self._part = {i: n.split(":", 1)[1] for i, n in enumerate(geom_names) if ":" in n}
+        self._is_robot = {i: n.startswith("robot:") for i, n in enumerate(geom_names)}
+        own = set(robot_obstacles)
+        self._ignored = set()
+        base = robot.hull_names[0]
+        for i, n in self._part.items():
+            for j, m in self._part.items():
+                if self._is_robot[i] and not self._is_robot[j]:
+                    if n == base or (n != "payload" and m in own):
+                        self._ignored.add((i, j))
+        self._payload_site = self.model.site("payload_centre").id
+        self.set_joints(robot.clip(robot.rest))
+
+    def set_joints(self, q: ArrayLike) -> None:
+        qa = np.asarray(q, dtype=np.float64).reshape(self.robot.n_joints)
+        if np.any(qa < self.robot.lower - 1e-9) or np.any(qa > self.robot.upper + 1e-9):
+            raise SimulationError(f"joint positions {qa.tolist()} are outside the joint limits")
+        self.data.qpos[:] = qa
+        self._mj.mj_fwdPosition(self.model, self.data)  # kinematics + collision detection
+
+    @property
+    def joints(self) -> FloatArray:
+        return np.array(self.data.qpos, dtype=np.float64)
+
+    def payload_position(self) -> FloatArray:
+        return np.array(self.data.site_xpos[self._payload_site], dtype=np.float64)
+
+    def contacts(self, step: int = -1) -> list[SimContact]:
+        out = []
+        for c in self.data.contact[: self.data.ncon]:
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if not self._is_robot.get(g1, False):
+                g1, g2 = g2, g1
+            if (g1, g2) in self._ignored or not self._is_robot.get(g1, False):
+                continue
+            out.append(
+                SimContact(step, self._part[g1], self._part[g2], float(c.dist), np.array(c.pos))
+            )
+        return out
+
+    def render(self, markers: Sequence[tuple[ArrayLike, str]] = ()) -> NDArray[np.uint8]:
+        mujoco = self._mj
+        if self._renderer is None:
+            try:
+                self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+            except Exception as exc:
+                raise SimulationError(
+                    f"no headless rendering context (MUJOCO_GL={GL_BACKEND}): "
+                    f"{type(exc).__name__}: {exc}; try MUJOCO_GL=egl or MUJOCO_GL=osmesa"
+                ) from None
+        cam = mujoco.MjvCamera()
+        lookat, dist, az, el = self.camera
+        cam.lookat[:] = np.asarray(lookat, dtype=np.float64)
+        cam.distance, cam.azimuth, cam.elevation = float(dist), float(az), float(el)
+        self._renderer.update_scene(self.data, camera=cam)
+        scn = self._renderer.scene
+        for pos, kind in markers:
+            if scn.ngeom >= scn.maxgeom:
+                break
+            rgba = np.array([0.1, 0.8, 0.2, 1.0] if kind == "start" else [1.0, 0.55, 0.0, 1.0])
+            mujoco.mjv_initGeom(
+                scn.geoms[scn.ngeom],
+                mujoco.mjtGeom.mjGEOM_SPHERE,
+                np.array([0.008, 0.0, 0.0]),
+                np.asarray(pos, dtype=np.float64),
+                np.eye(3).ravel(),
+                rgba.astype(np.float32),
+            )
+            scn.ngeom += 1
+        return np.array(self._renderer.render(), dtype=np.uint8)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def simulator(
+    robot: RobotModel, scene: Scene, backend: str = "mujoco", **options: Any
+) -> Simulator:
+    """A simulator of ``robot`` in ``scene``; ``backend`` is ``"mujoco"`` (the only one built)."""
+    if backend == "mujoco":
+        return MujocoSimulator(robot, scene, **options)
+    raise SimulationError(f"unknown simulator backend {backend!r} (available: mujoco)")
+
+
+# --------------------------------------------------------------------------------------------
+# Tracking a task-space policy
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrackSettings:
+    """How :func:`track` drives the arm with a task-space policy."""
+
+    dt: float | None = None  # control period, s; None: scene.evaluation.dt
+    steps: int | None = None  # maximum number of steps; None: scene.evaluation.steps
+    tolerance: float | None = None  # reached within this distance of the goal, m; None: scene's
+    ik_iterations: int = 4  # damped least-squares iterations per via point
+    ik_damping: float = 1e-3  # λ of the damped least squares
+    perturb_step: int | None = None  # step at which the payload is pushed (None: never)
+    perturbation: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the push, m (world)
+
+
+@dataclass
+class TrackResult:
+    """One simulated rollout of a task-space policy."""
+
+    payload: FloatArray  # (T+1, 3) payload centre as the simulator reports it, m
+    targets: FloatArray  # (T+1, 3) via points commanded to IK, m
+    joints: FloatArray  # (T+1, n) rad
+    contacts: list[SimContact] = field(default_factory=list)  # robot-obstacle contacts
+    reached: bool = False  # ‖payload − goal‖ <= tolerance at the end
+    steps: int = 0  # steps taken (T)
+    max_tracking_error: float = 0.0  # largest ‖payload − via point‖ after IK, m
+    dt: float = 0.01  # s
+
+    @property
+    def collided(self) -> bool:
+        """Whether the simulator reported any penetrating or touching contact."""
+        return any(c.distance <= 0.0 for c in self.contacts)
+
+
+def _limit_joint_step(robot: RobotModel, q: FloatArray, q_new: FloatArray, dt: float) -> FloatArray:
+    """q_new moved back toward q so that no joint exceeds its top speed (direction kept)."""
+    dq = q_new - q
+    ratio = float(np.max(np.abs(dq) / (robot.max_speed * dt)))
+    if ratio > 1.0:
+        dq = dq / ratio
+    return robot.clip(q + dq)
+
+
+def track(
+    sim: Simulator,
+    policy: Policy,
+    start: ArrayLike,
+    settings: TrackSettings | None = None,
+    **overrides: Any,
+) -> TrackResult:
+    """Drive the payload with ``policy`` from ``start`` (3,) in ``sim`` until it reaches the goal.
+
+    Each step reads the payload position p from the simulator, asks the policy for v(p), and
+    tracks the via point p + v·dt with a few damped least-squares IK iterations warm-started at
+    the current joints (payload orientation held, joint limits respected), then limits the
+    joint change to the joint speeds. With ``perturb_step`` the payload is pushed by
+    ``perturbation`` (m) at that step: the arm is moved there by IK at once (a push is not
+    bound by the joint speeds) and the policy resumes from wherever the push left it.
+    """
+    s = build_settings(TrackSettings, settings, **overrides)
+    scene, robot = sim.scene, sim.robot
+    ev = scene.evaluation
+    dt = float(ev.dt if s.dt is None else s.dt)
+    steps = int(ev.steps if s.steps is None else s.steps)
+    tol = float(ev.tolerance if s.tolerance is None else s.tolerance)
+    x0 = np.asarray(start, dtype=np.float64).reshape(-1)
+    if x0.shape != (3,) or policy.dimension != 3:
+        raise SimulationError(
+            f"track needs a 3D start and policy, got start {np.shape(start)} and a "
+            f"{policy.dimension}D policy"
+        )
+    ik_full = IKSettings(damping=s.ik_damping)
+    init = solve_ik(robot, x0, settings=ik_full)
+    if not init.success[0]:
+        raise SimulationError(
+            f"start {x0.tolist()} is out of the arm's reach (IK error "
+            f"{init.position_error[0]:.3g} m)"
+        )
+    q = init.q[0]
+    sim.set_joints(q)
+    ik_step = IKSettings(damping=s.ik_damping, iterations=s.ik_iterations, tolerance=1e-9)
+    payload, targets, joints = [sim.payload_position()], [x0], [q]
+    contacts = sim.contacts(0)
+    goal = np.asarray(policy.goal, dtype=np.float64)
+    worst = 0.0
+    push = np.asarray(s.perturbation, dtype=np.float64).reshape(3)
+    k = 0
+    reached = bool(np.linalg.norm(payload[0] - goal) <= tol)
+    while k < steps and not reached:
+        p = payload[-1]
+        if s.perturb_step is not None and k == s.perturb_step:
+            target = p + push
+            q_new = solve_ik(robot, target, q0=q, settings=ik_full).q[0]
+        else:
+            v = np.asarray(policy(p), dtype=np.float64)
+            target = p + v * dt
+            q_new = solve_ik(robot, target, q0=q, settings=ik_step).q[0]
+            q_new = _limit_joint_step(robot, q, q_new, dt)
+        q = q_new
+        sim.set_joints(q)
+        k += 1
+        p_new = sim.payload_position()
+        worst = max(worst, float(np.linalg.norm(p_new - target)))
+        payload.append(p_new)
+        targets.append(target)
+        joints.append(q)
+        contacts.extend(sim.contacts(k))
+        reached = bool(np.linalg.norm(p_new - goal) <= tol)
+    return TrackResult(
+        np.array(payload),
+        np.array(targets),
+        np.array(joints),
+        contacts,
+        reached,
+        k,
+        worst,
+        dt,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Animation
+# --------------------------------------------------------------------------------------------
+
+
+def write_gif(
+    frames: Sequence[NDArray[np.uint8]], path: str | os.PathLike[str], fps: float = 20.0
+) -> Path:
+    """Write RGB frames (H, W, 3) as a looping GIF at ``fps``, atomically."""
+    from PIL import Image
+
+    if not frames:
+        raise SimulationError("write_gif: no frames")
+    images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
+    with atomic_path(path, suffix=".gif") as tmp:
+        images[0].save(
+            tmp,
+            format="GIF",
+            save_all=True,
+            append_images=images[1:],
+            duration=max(1, round(1000.0 / fps)),
+            loop=0,
+        )
+    return Path(path)
+
+
+def render_rollout(
+    sim: Simulator,
+    result: TrackResult,
+    path: str | os.PathLike[str] | None = None,
+    frames: int = 40,
+    fps: float = 20.0,
+) -> list[NDArray[np.uint8]]:
+    """Replay ``result``'s joint path in ``sim`` and render ``frames`` evenly spaced frames
+    (start marked green, goal orange); with ``path``, also write them as a GIF."""
+    idx = np.unique(np.linspace(0, len(result.joints) - 1, max(frames, 2)).round().astype(int))
+    markers = [(result.payload[0], "start"), (sim.scene.goal, "goal")]
+    images = []
+    for i in idx:
+        sim.set_joints(result.joints[i])
+        images.append(sim.render(markers))
+    if path is not None:
+        write_gif(images, path, fps)
+    return images
+
+
+def robot_clearance(
+    robot: RobotModel,
+    scene: Scene,
+    q: ArrayLike,
+    robot_obstacles: Sequence[str] = ("robot_base",),
+) -> FloatArray:
+    """Signed distance (B, n_hulls, n_obstacles) in m of every moving robot hull (links 1..n
+    and the payload, in the order of ``robot.hull_names[1:]``) to every obstacle at q (B, n),
+    through coal; used to cross-check the simulator's contacts. Pairs of a link with one of
+    ``robot_obstacles`` (part of the robot itself) are +inf, as the simulator ignores them."""
+    from .geometry import signed_distance
+
+    qa = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    verts = robot.link_vertices(qa)[1:]
+    names = robot.hull_names[1:]
+    own = set(robot_obstacles)
+    out = np.full((len(qa), len(verts), len(scene.obstacles)), np.inf)
+    for b in range(len(qa)):
+        for k, v in enumerate(verts):
+            hull = ConvexHull(v[b], name=names[k])
+            for j, obs in enumerate(scene.obstacles):
+                if names[k] != "payload" and obs.name in own:
+                    continue
+                out[b, k, j] = signed_distance(hull, obs.hull).distance
+    return out
+
+
+__all__ = [
+    "MujocoSimulator",
+    "SimContact",
+    "SimulationError",
+    "Simulator",
+    "TrackResult",
+    "TrackSettings",
+    "build_mjcf",
+    "render_rollout",
+    "robot_clearance",
+    "simulator",
+    "track",
+    "write_gif",
+]

@@ -1,0 +1,263 @@
+"""The certificate: sound interval bounds, known-good functions certified, planted ones not."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from lyapunov_policy import parse_scene
+from lyapunov_policy.certify import (
+    BLOCKED,
+    CERTIFIED,
+    GOAL,
+    REFUTED,
+    CertificateError,
+    IntervalLyapunov,
+    certify,
+    interval_network,
+)
+from lyapunov_policy.cli import main as cli_main
+from lyapunov_policy.lyapunov import LyapunovNet, LyapunovPolicy
+from lyapunov_policy.modulation import ModulatedPolicy
+from lyapunov_policy.policy import AttractorPolicy, SpeedProfile
+
+SCENE = """
+name = "block"
+dimension = 2
+goal = [0.9, 0.5]
+lower = [0.0, 0.0]
+upper = [1.0, 1.0]
+velocity_limit = 0.5
+safety_distance = 0.02
+
+[robot]
+vertices = [[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]]
+
+[[obstacles]]
+name = "block"
+box = { center = [0.5, 0.75], size = [0.2, 0.2] }
+
+[demonstrations]
+grid_step = 0.1
+via_points = 20
+
+[evaluation]
+dt = 0.01
+steps = 400
+tolerance = 0.02
+"""
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return parse_scene(SCENE, where="test:block")
+
+
+def policy_of(net: LyapunovNet, scene) -> LyapunovPolicy:
+    return LyapunovPolicy(net, SpeedProfile.for_scene(scene.velocity_limit, scene.scale))
+
+
+def random_policy(scene, hidden=(16, 16), seed=0, gain=1.0) -> LyapunovPolicy:
+    torch.manual_seed(seed)
+    net = LyapunovNet(scene.goal, 1.0, hidden, dtype=torch.float64)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.mul_(gain)
+    return policy_of(net, scene)
+
+
+def planted(scene, ridges) -> LyapunovPolicy:
+    """φ(u) = −Σ depth·(tanh(k(n·u − a)) − tanh(k(n·u − b)))/2: a dip along each strip
+    a < n·u < b; deep enough, V = φ − φ(0) + ‖u‖ is negative there by construction."""
+    net = LyapunovNet(scene.goal, 1.0, (2 * len(ridges),), dtype=torch.float64)
+    w, b, out = [], [], []
+    for n, lo, hi, depth, k in ridges:
+        n = np.asarray(n, dtype=np.float64)
+        w += [k * n, k * n]
+        b += [-k * lo, -k * hi]
+        out += [-depth / 2, depth / 2]
+    net.load_arrays(
+        {
+            "hidden_layers.0.weight": np.array(w),
+            "hidden_layers.0.bias": np.array(b),
+            "output.weight": np.array([out]),
+            "output.bias": np.zeros(1),
+        }
+    )
+    return policy_of(net, scene)
+
+
+# ---------------------------------------------------------------------------------------------
+# Soundness of the interval bounds
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("gain", [1.0, 3.0])
+def test_value_and_gradient_bounds_hold_at_dense_samples_inside_every_box(scene, gain):
+    pol = random_policy(scene, (16, 16, 16), seed=1, gain=gain)
+    ivl = IntervalLyapunov(pol)
+    rng = np.random.default_rng(0)
+    lo = rng.uniform(-0.1, 1.0, (150, 2))
+    hi = lo + rng.uniform(1e-4, 0.2, (150, 2))
+    vb = ivl.value_bounds(lo, hi)
+    x = lo[:, None, :] + (hi - lo)[:, None, :] * rng.uniform(0, 1, (150, 400, 2))
+    corners = np.stack([lo, hi, np.c_[lo[:, 0], hi[:, 1]], np.c_[hi[:, 0], lo[:, 1]]], 1)
+    x = np.concatenate([x, corners], axis=1)  # (150, 404, 2): corners are the usual extremes
+    v, g = pol.value_and_gradient(x.reshape(-1, 2))
+    v, g = v.reshape(150, -1), g.reshape(150, -1, 2)
+    assert np.all(v >= vb.v_lo[:, None]) and np.all(v <= vb.v_hi[:, None])
+    has = np.all(np.isfinite(vb.g_lo), axis=1)  # boxes without the goal
+    assert has.sum() > 100
+    assert np.all(g[has] >= vb.g_lo[has, None, :]) and np.all(g[has] <= vb.g_hi[has, None, :])
+    # The bounds are not vacuous: small boxes give tight intervals.
+    small = np.prod(hi - lo, axis=1) < 1e-4
+    assert np.median((vb.v_hi - vb.v_lo)[small]) < 0.05
+
+
+def test_interval_network_is_exact_on_a_point_up_to_the_rounding_margin(scene):
+    pol = random_policy(scene, (8, 8))
+    layers = pol.net.layers()
+    u = np.array([[0.1, -0.2], [0.0, 0.0], [-0.5, 0.7]])
+    p_lo, p_hi, d_lo, d_hi = interval_network(layers, u, u)
+    phi = pol.net.phi(torch.as_tensor(u)).numpy()
+    assert np.all(p_lo <= phi) and np.all(phi <= p_hi)
+    assert np.max(p_hi - p_lo) < 1e-9
+    assert d_lo is not None and d_hi is not None and np.max(d_hi - d_lo) < 1e-9
+
+
+def test_decrease_certified_cells_really_decrease_at_samples(scene):
+    pol = random_policy(scene, (16, 16), seed=2, gain=2.0)
+    cert = certify(pol, scene, depth=3, cell_size=0.125)
+    cells = np.flatnonzero(cert.status == CERTIFIED)
+    assert len(cells) > 50
+    rng = np.random.default_rng(1)
+    pick = rng.choice(cells, 50, replace=False)
+    lo, hi = cert.lower[pick], cert.upper[pick]
+    x = (lo[:, None, :] + (hi - lo)[:, None, :] * rng.uniform(0, 1, (50, 200, 2))).reshape(-1, 2)
+    dt, eps = cert.settings["dt"], cert.settings["epsilon"]
+    v = pol.value(x)
+    v1 = pol.value(x + dt * pol(x))
+    assert np.all(v > 0)
+    assert np.all(v1 <= (1 - eps) * v)
+    assert np.all(scene.is_free(x))
+
+
+# ---------------------------------------------------------------------------------------------
+# Known-good and planted functions
+# ---------------------------------------------------------------------------------------------
+
+
+def test_small_weights_give_nearly_the_norm_and_are_certified_nearly_everywhere(scene):
+    # φ with tiny weights: V ≈ ‖x − x_g‖/s, a Lyapunov function everywhere except the goal.
+    pol = random_policy(scene, (16, 16), gain=0.05)
+    cert = certify(pol, scene, depth=4, cell_size=0.125)
+    assert cert.certified_fraction > 0.99
+    counts = cert.counts()
+    assert counts["refuted"] == 0 and counts["goal"] >= 1
+    assert cert.info["goal_reach_radius"] < 0.02 + 2 * np.linalg.norm(cert.info["finest_cell"])
+    # ρ: V ≈ ‖x − x_g‖ and the nearest bad region (the block, the limits) is > 0.08 m away.
+    assert 0.05 < cert.rho <= cert.value_lower[cert.status == BLOCKED].max()
+    assert cert.rho_sublevel <= cert.rho
+    # The region {V < ρ} holds no refuted, boundary or blocked cell next to certified ones:
+    # sampled points of the free space with V < ρ lie in certified or goal cells.
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 1, (4000, 2))
+    x = x[pol.value(x) < cert.rho_sublevel]
+    inside = np.all(
+        (x[:, None, :] >= cert.lower[None]) & (x[:, None, :] <= cert.upper[None]), axis=2
+    )
+    ok = inside & np.isin(cert.status, [CERTIFIED, GOAL])[None]
+    assert len(x) > 50 and np.all(ok.any(axis=1))
+
+
+def test_planted_negative_strip_is_refuted_and_never_certified(scene):
+    # V < 0 on the strip 0.3 < x < 0.5 (u_x in (−0.6, −0.4)) by construction.
+    pol = planted(scene, [([1.0, 0.0], -0.6, -0.4, 2.0, 40.0)])
+    assert pol.value(np.array([0.4, 0.2])) < 0
+    cert = certify(pol, scene, depth=3, cell_size=0.125)
+    counts = cert.counts()
+    assert counts["refuted"] > 0 and counts["certified"] > 0
+    in_strip = (cert.upper[:, 0] > 0.32) & (cert.lower[:, 0] < 0.48)
+    assert not np.any(in_strip & (cert.status == CERTIFIED))
+    assert np.any(in_strip & (cert.status == REFUTED))
+    kinds = set(cert.counterexample_kinds.tolist())
+    assert "nonpositive" in kinds
+    assert np.all(pol.value(cert.counterexamples[cert.counterexample_kinds == "nonpositive"]) <= 0)
+    assert cert.rho == 0.0  # refuted cells with V < 0 touch certified ones
+    assert cert.certified_fraction < 0.9
+
+
+def test_planted_spurious_minimum_is_not_certified_around_it(scene):
+    # Two shallow crossing dips make a local minimum of V near x = (0.6, 0.4).
+    pol = planted(scene, [([1.0, 0.0], -0.5, -0.3, 0.12, 60.0), ([0.0, 1.0], -0.3, -0.1, 0.12, 60.0)])
+    cert = certify(pol, scene, depth=3, cell_size=0.125)
+    # Locate the minimum by brute force: the lowest V in its basin.
+    xs = np.stack(np.meshgrid(np.linspace(0.5, 0.7, 201), np.linspace(0.3, 0.5, 201)), -1)
+    xs = xs.reshape(-1, 2)
+    x_min = xs[np.argmin(pol.value(xs))]
+    assert np.linalg.norm(x_min - scene.goal) > 0.2
+    holds = np.all((cert.lower <= x_min) & (cert.upper >= x_min), axis=1)
+    assert holds.any() and not np.any(holds & (cert.status == CERTIFIED))
+
+
+# ---------------------------------------------------------------------------------------------
+# Output, bad input, CLI
+# ---------------------------------------------------------------------------------------------
+
+
+def test_statuses_respect_the_free_space_and_areas_add_up(scene):
+    pol = random_policy(scene, (8,), gain=0.1)
+    cert = certify(pol, scene, depth=2, cell_size=0.125)
+    total = float(np.prod(scene.upper - scene.lower))
+    assert cert.areas.sum() == pytest.approx(total, rel=1e-9)
+    centre = 0.5 * (cert.lower + cert.upper)
+    free = np.isin(cert.status, [CERTIFIED, GOAL, REFUTED])
+    assert np.all(scene.min_distance(centre[free]) >= scene.safety_distance)
+    assert np.all(scene.min_distance(centre[cert.status == BLOCKED]) < scene.safety_distance)
+
+
+def test_certificate_is_deterministic_and_saves_json(scene, tmp_path):
+    pol = random_policy(scene, (8,), gain=0.5)
+    a = certify(pol, scene, depth=2, cell_size=0.25)
+    b = certify(pol, scene, depth=2, cell_size=0.25)
+    assert np.array_equal(a.status, b.status) and a.rho == b.rho
+    path = a.save(tmp_path / "c.json")
+    data = json.loads(path.read_text())
+    assert data["counts"] == a.counts()
+    assert len(data["leaves"]["status"]) == len(a.status)
+
+
+def test_modulated_policy_is_certified_through_its_nominal_policy(scene):
+    pol = random_policy(scene, (8,), gain=0.1)
+    a = certify(pol, scene, depth=1, cell_size=0.25)
+    b = certify(ModulatedPolicy(pol, scene), scene, depth=1, cell_size=0.25)
+    assert np.array_equal(a.status, b.status)
+
+
+def test_bad_input_raises(scene):
+    with pytest.raises(CertificateError, match="Lyapunov network"):
+        certify(AttractorPolicy(scene.goal, SpeedProfile(0.5, 0.05)), scene)
+    pol = random_policy(scene, (8,))
+    with pytest.raises(CertificateError, match="depth"):
+        certify(pol, scene, depth=-1)
+    with pytest.raises(TypeError, match="unknown setting"):
+        certify(pol, scene, resolution=3)
+
+
+def test_cli_certify_writes_json_and_figure(scene, tmp_path):
+    pol = random_policy(scene, (8,), gain=0.1)
+    model = pol.save(tmp_path / "m.lp")
+    scene_file = tmp_path / "block.toml"
+    scene_file.write_text(SCENE)
+    out = tmp_path / "cert"
+    rc = cli_main(
+        ["certify", str(model), "--scene", str(scene_file), "-o", str(out), "--depth", "2",
+         "--cell-size", "0.125", "--quiet"]
+    )  # fmt: skip
+    assert rc == 0
+    summary = json.loads((out / "certificate_summary.json").read_text())
+    assert summary["certified_fraction"] > 0.9
+    assert (out / "certificate.json").is_file() and (out / "certificate.png").stat().st_size > 0

@@ -1,0 +1,109 @@
+"""reproduce(): the experiment end to end on a small scene with tiny budgets."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from lyapunov_policy import load_demonstrations, load_policy, parse_scene
+from lyapunov_policy.cli import main
+from lyapunov_policy.reproduce import reproduce
+
+SMALL = """
+name = "small"
+description = "one block between the starts and the goal"
+dimension = 2
+goal = [0.85, 0.2]
+lower = [0.0, 0.0]
+upper = [1.0, 1.0]
+velocity_limit = 0.5
+safety_distance = 0.02
+[robot]
+vertices = [[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]]
+[[obstacles]]
+name = "block"
+box = { center = [0.5, 0.45], size = [0.2, 0.3] }
+[demonstrations]
+grid_step = 0.25
+via_points = 20
+[evaluation]
+dt = 0.02
+steps = 300
+tolerance = 0.03
+dense_grid_step = 0.2
+[seds]
+components = 2
+"""
+TINY = {
+    "workers": 1,
+    "lyapunov": {"hidden": (16, 16), "epochs": 40},
+    "seds": {"max_iterations": 30},
+    "field_resolution": 40,
+}
+FILES = (
+    "demos.npz",
+    "lyapunov.lp",
+    "seds.lp",
+    "metrics.json",
+    "report.md",
+    "demos.png",
+    "field_lyapunov.png",
+    "field_seds.png",
+    "mse_boxplot.png",
+    "lyapunov_values.png",
+)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("small")
+    scene = parse_scene(SMALL, where="small.toml")
+    return scene, out, reproduce(scene, out, progress=False, **TINY)
+
+
+def test_every_output_exists_and_parses(run):
+    scene, out, result = run
+    for name in FILES:
+        assert (out / name).is_file(), name
+    for png in out.glob("*.png"):
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    demos = load_demonstrations(out / "demos.npz")
+    assert demos.scene.strip() == scene.source.strip() and demos.n_trajectories >= 8
+    for m in ("lyapunov", "seds"):
+        assert load_policy(out / f"{m}.lp").kind == m
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["results"]) == {"lyapunov", "lyapunov+avoid", "seds", "seds+avoid"}
+    for r in metrics["results"].values():
+        assert 0.0 <= r["convergence"]["grid"]["fraction"] <= 1.0
+        assert r["prediction"]["points"] > 0
+    assert metrics["results"]["lyapunov+avoid"]["collisions"]["grid"]["count_below_0"] == 0
+    assert metrics["wall_times_s"]["demonstrations_s"] > 0
+    report = (out / "report.md").read_text()
+    assert "| lyapunov | on |" in report and "![field_seds.png](field_seds.png)" in report
+    assert "## Verdict" in report and "**seds**" in report
+    assert result.metrics["results"] == metrics["results"]
+
+
+def test_second_run_reuses_and_force_redoes(run, capsys):
+    scene, out, first = run
+    again = reproduce(scene, out, progress=True, **TINY)
+    said = capsys.readouterr().out
+    assert "reusing" in said and "training lyapunov" not in said
+    assert again.metrics["demonstrations"]["reused"] is True
+    assert all(m["reused"] for m in again.metrics["models"].values())
+    # The reused models give the same evaluation.
+    assert (
+        again.metrics["results"]["lyapunov"]["lyapunov"]
+        == first.metrics["results"]["lyapunov"]["lyapunov"]
+    )
+    forced = reproduce(scene, out, force=True, progress=False, methods=("seds",), **TINY)
+    assert forced.metrics["demonstrations"]["reused"] is False
+    assert forced.metrics["models"]["seds"]["reused"] is False
+
+
+def test_cli_reports_bad_scene(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SMALL.replace("dimension = 2", "dimension = 5"))
+    assert main(["reproduce", str(bad), "-o", str(tmp_path / "o")]) == 2
+    assert "key 'dimension'" in capsys.readouterr().err

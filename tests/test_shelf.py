@@ -1,0 +1,55 @@
+"""The built-in 3D scene ``shelf`` (the paper's Experiments 2-3) and its start grid."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lyapunov_policy import load_scene
+from lyapunov_policy.arm_trajopt import reachable_starts, top_height
+from lyapunov_policy.robot import meca500, solve_ik
+from lyapunov_policy.sim import robot_clearance
+
+
+def _obstacle(scene, name):
+    return next(o.hull for o in scene.obstacles if o.name == name)
+
+
+def test_shelf_loads_and_goal_is_under_the_top_board() -> None:
+    scene = load_scene("shelf")
+    assert scene.dimension == 3 and scene.path == "builtin:shelf"
+    names = {o.name for o in scene.obstacles}
+    expected = {"shelf_top", "shelf_bottom", "shelf_left", "shelf_right", "shelf_back", "table"}
+    assert expected | {"robot_base"} == names
+    top = _obstacle(scene, "shelf_top").world_vertices
+    bottom = _obstacle(scene, "shelf_bottom").world_vertices
+    g = scene.goal
+    # Inside the compartment: between the boards, within the footprint, clear of everything.
+    assert bottom[:, 2].max() < g[2] < top[:, 2].min()
+    assert top[:, 0].min() < g[0] < top[:, 0].max() and top[:, 1].min() < g[1] < top[:, 1].max()
+    assert scene.min_distance(g)[0] >= scene.safety_distance
+    # The scene's robot is the Meca500's payload, in world axes.
+    payload = meca500().task_hull()
+    np.testing.assert_allclose(
+        np.sort(scene.robot.vertices, axis=0), np.sort(payload.vertices, axis=0), atol=1e-12
+    )
+    assert np.all(scene.velocity_limit > 0) and scene.seds_components == 3
+
+
+def test_about_1200_reachable_starts_on_top() -> None:
+    scene = load_scene("shelf")
+    robot = meca500()
+    x, q = reachable_starts(scene, robot)
+    assert 1100 <= len(x) <= 1300
+    assert np.all(x[:, 2] >= top_height(scene) - 1e-9)
+    assert np.all(scene.is_free(x))
+    np.testing.assert_allclose(robot.payload_position(q), x, atol=1e-6)
+    assert np.all((q >= robot.lower) & (q <= robot.upper))
+
+
+def test_goal_configuration_keeps_links_off_the_shelf() -> None:
+    scene = load_scene("shelf")
+    robot = meca500()
+    res = solve_ik(robot, scene.goal)
+    assert res.success[0]
+    d = robot_clearance(robot, scene, res.q)[0]  # (hulls, obstacles)
+    assert d.min() > 0.0, d.min()

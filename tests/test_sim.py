@@ -1,0 +1,139 @@
+"""MuJoCo simulation: the MJCF matches the robot model, contacts match coal, IK tracking of a
+task-space policy (limits, speeds, perturbation), rendering and the GIF."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lyapunov_policy import load_scene
+from lyapunov_policy.modulation import avoid
+from lyapunov_policy.policy import AttractorPolicy, SpeedProfile
+from lyapunov_policy.robot import meca500, solve_ik
+from lyapunov_policy.sim import (
+    MujocoSimulator,
+    SimulationError,
+    render_rollout,
+    robot_clearance,
+    simulator,
+    track,
+)
+
+pytest.importorskip("mujoco")
+
+
+@pytest.fixture(scope="module")
+def setup():
+    scene = load_scene("shelf")
+    robot = meca500()
+    return scene, robot, MujocoSimulator(robot, scene, width=160, height=120)
+
+
+def _attractor(scene):
+    return AttractorPolicy(scene.goal, SpeedProfile.for_scene(scene.velocity_limit, scene.scale))
+
+
+def test_simulator_kinematics_match_the_model(setup) -> None:
+    _scene, robot, sim = setup
+    rng = np.random.default_rng(0)
+    for q in rng.uniform(robot.lower, robot.upper, size=(10, 6)):
+        sim.set_joints(q)
+        np.testing.assert_allclose(sim.joints, q)
+        np.testing.assert_allclose(sim.payload_position(), robot.payload_position(q), atol=1e-9)
+    with pytest.raises(SimulationError, match="joint limits"):
+        sim.set_joints(robot.upper + 0.1)
+
+
+def test_contacts_agree_with_coal(setup) -> None:
+    scene, robot, sim = setup
+    rng = np.random.default_rng(1)
+    # Payload positions around the shelf's top board and front edge: many touch, many do not.
+    targets = rng.uniform([0.2, -0.14, 0.1], [0.34, 0.14, 0.22], size=(40, 3))
+    res = solve_ik(robot, targets)
+    q = res.q[res.success]
+    d = robot_clearance(robot, scene, q)  # (B, hulls, obstacles)
+    names = robot.hull_names[1:]
+    obstacles = [o.name for o in scene.obstacles]
+    hits = misses = 0
+    for b in range(len(q)):
+        sim.set_joints(q[b])
+        reported = {(c.robot_part, c.obstacle) for c in sim.contacts()}
+        for k, part in enumerate(names):
+            for j, obs in enumerate(obstacles):
+                if abs(d[b, k, j]) < 1e-4:
+                    continue  # grazing: either answer is right
+                if d[b, k, j] < 0:
+                    assert (part, obs) in reported, (b, part, obs, d[b, k, j])
+                    hits += 1
+                else:
+                    assert (part, obs) not in reported, (b, part, obs, d[b, k, j])
+                    misses += 1
+    assert hits >= 10 and misses >= 100
+
+
+def test_track_reaches_goal_within_limits_without_contact(setup) -> None:
+    scene, robot, sim = setup
+    res = track(sim, _attractor(scene), [0.2, 0.05, 0.12])
+    assert res.reached and not res.contacts
+    assert np.linalg.norm(res.payload[-1] - scene.goal) <= scene.evaluation.tolerance
+    assert np.all(res.joints >= robot.lower) and np.all(res.joints <= robot.upper)
+    dq = np.abs(np.diff(res.joints, axis=0))
+    assert np.all(dq <= robot.max_speed * res.dt + 1e-12)
+    assert res.max_tracking_error < 1e-4
+    # The payload holds its orientation all along.
+    rot = robot.flange(res.joints)[:, :3, :3]
+    np.testing.assert_allclose(rot, np.broadcast_to(np.eye(3), rot.shape), atol=1e-4)
+
+
+def test_straight_line_through_the_shelf_is_reported(setup) -> None:
+    scene, _robot, sim = setup
+    res = track(sim, _attractor(scene), [0.3, 0.0, 0.25])
+    assert res.collided
+    parts = {c.robot_part for c in res.contacts if c.obstacle == "shelf_top"}
+    assert "payload" in parts
+    # The payload contacts are where the scene's own signed distance says it penetrates.
+    steps = sorted({c.step for c in res.contacts if c.robot_part == "payload"})
+    assert np.all(scene.min_distance(res.payload[steps]) <= 1e-6)
+    clear = np.setdiff1d(np.arange(len(res.payload)), steps)
+    assert np.all(scene.min_distance(res.payload[clear]) > -1e-6)  # grazing: either
+
+
+def test_perturbation_is_applied_and_recovered(setup) -> None:
+    scene, _robot, sim = setup
+    push = (0.0, 0.03, 0.02)
+    pol = avoid(_attractor(scene), scene)
+    res = track(sim, pol, [0.2, 0.0, 0.1], perturb_step=10, perturbation=push)
+    np.testing.assert_allclose(res.payload[11] - res.payload[10], push, atol=1e-6)
+    assert res.reached and not res.contacts
+    ref = track(sim, pol, [0.2, 0.0, 0.1])
+    assert res.steps > ref.steps  # the push cost time
+
+
+def test_rendering_and_gif(setup, tmp_path) -> None:
+    scene, _robot, sim = setup
+    res = track(sim, _attractor(scene), [0.2, 0.05, 0.12], steps=20)
+    try:
+        sim.render()
+    except SimulationError as exc:
+        pytest.skip(f"no headless OpenGL backend here: {exc}")
+    path = tmp_path / "rollout.gif"
+    frames = render_rollout(sim, res, path, frames=5)
+    assert len(frames) == 5 and frames[0].shape == (120, 160, 3)
+    assert frames[0].std() > 5  # not a blank image
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).max() > 0  # the arm moved
+    from PIL import Image
+
+    with Image.open(path) as gif:
+        assert gif.n_frames == 5
+
+
+def test_bad_input() -> None:
+    scene = load_scene("shelf")
+    robot = meca500()
+    with pytest.raises(SimulationError, match="2D"):
+        MujocoSimulator(robot, load_scene("hallway"))
+    with pytest.raises(SimulationError, match="backend"):
+        simulator(robot, scene, backend="gazebo")
+    sim = simulator(robot, scene)
+    with pytest.raises(SimulationError, match="reach"):
+        track(sim, _attractor(scene), [0.09, 0.0, 0.07])

@@ -25,7 +25,12 @@ lint: $(BIN)/.installed
 test: lint
 	$(BIN)/python -m pytest -q
 
+# Performance checks (minutes; run on a quiet machine, results go to BENCHMARKS.md).
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/bench_geometry.py
+	$(BIN)/python benchmarks/bench_trajopt.py
+	$(BIN)/python benchmarks/bench_training.py
+	$(BIN)/python benchmarks/bench_inference.py
+	$(BIN)/python benchmarks/bench_policy.py
 
 .PHONY: install run lint test bench

@@ -3,6 +3,8 @@ clearance constraints (a planted case where only a link would collide), storage.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -18,7 +20,11 @@ from lyapunov_policy.trajopt import StartError
 
 N = 20  # via points: small problems keep the tests fast
 # A small lamp that link 3 (the elbow) sweeps through on the payload-only path from START.
-LAMP = '\n[[obstacles]]\nname = "lamp"\nbox = { center = [0.16, -0.02, 0.29], size = [0.02, 0.02, 0.02] }\n'
+LAMP = """
+[[obstacles]]
+name = "lamp"
+box = { center = [0.16, -0.02, 0.29], size = [0.02, 0.02, 0.02] }
+"""
 START = np.array([0.2, -0.1, 0.28])
 
 
@@ -33,7 +39,7 @@ def _sim_contacts(scene, robot, joints, samples=3):
     sim = MujocoSimulator(robot, scene)
     t = np.linspace(0.0, 1.0, samples + 1)[:-1]
     found = set()
-    for a, b in zip(joints[:-1], joints[1:], strict=True):
+    for a, b in itertools.pairwise(joints):
         for ti in t:
             sim.set_joints(robot.clip(a + ti * (b - a)))
             found |= {(c.robot_part, c.obstacle) for c in sim.contacts()}
@@ -107,3 +113,18 @@ def _tiny_demos():
 
     p = np.array([[0.2, 0.0, 0.2], [0.3, 0.0, 0.1]])
     return Demonstrations.from_trajectories([(p, np.zeros_like(p))], p[-1], 0.1)
+
+
+def test_parallel_collection_matches_serial() -> None:
+    from lyapunov_policy.arm_trajopt import collect_arm
+
+    scene, robot = load_scene("shelf"), meca500()
+    starts = np.array([[0.14, 0.14, 0.2], [0.22, 0.06, 0.22]])
+    serial = collect_arm(scene, robot, starts, workers=1, via_points=10)
+    parallel = collect_arm(scene, robot, starts, workers=2, via_points=10)
+    assert serial.n_success == parallel.n_success == 2
+    assert serial.demonstrations is not None and parallel.demonstrations is not None
+    np.testing.assert_allclose(
+        parallel.demonstrations.positions, serial.demonstrations.positions, atol=1e-9
+    )
+    np.testing.assert_allclose(parallel.joints, serial.joints, atol=1e-9)

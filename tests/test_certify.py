@@ -192,7 +192,9 @@ def test_planted_negative_strip_is_refuted_and_never_certified(scene):
 
 def test_planted_spurious_minimum_is_not_certified_around_it(scene):
     # Two shallow crossing dips make a local minimum of V near x = (0.6, 0.4).
-    pol = planted(scene, [([1.0, 0.0], -0.5, -0.3, 0.12, 60.0), ([0.0, 1.0], -0.3, -0.1, 0.12, 60.0)])
+    pol = planted(
+        scene, [([1.0, 0.0], -0.5, -0.3, 0.12, 60.0), ([0.0, 1.0], -0.3, -0.1, 0.12, 60.0)]
+    )
     cert = certify(pol, scene, depth=3, cell_size=0.125)
     # Locate the minimum by brute force: the lowest V in its basin.
     xs = np.stack(np.meshgrid(np.linspace(0.5, 0.7, 201), np.linspace(0.3, 0.5, 201)), -1)
@@ -217,6 +219,17 @@ def test_statuses_respect_the_free_space_and_areas_add_up(scene):
     free = np.isin(cert.status, [CERTIFIED, GOAL, REFUTED])
     assert np.all(scene.min_distance(centre[free]) >= scene.safety_distance)
     assert np.all(scene.min_distance(centre[cert.status == BLOCKED]) < scene.safety_distance)
+
+
+def test_max_cells_stops_the_refinement_and_keeps_a_partition(scene):
+    pol = random_policy(scene, (8,), gain=2.0)
+    full = certify(pol, scene, depth=3, cell_size=0.125)
+    cut = certify(pol, scene, depth=3, cell_size=0.125, max_cells=200)
+    assert cut.info["stopped_at_max_cells"] and not full.info["stopped_at_max_cells"]
+    assert cut.info["cells_evaluated"] <= 200 < full.info["cells_evaluated"]
+    total = float(np.prod(scene.upper - scene.lower))
+    assert cut.areas.sum() == pytest.approx(total, rel=1e-9)
+    assert cut.area_by_status()["certified"] <= full.area_by_status()["certified"] + 1e-12
 
 
 def test_certificate_is_deterministic_and_saves_json(scene, tmp_path):

@@ -108,7 +108,9 @@ def test_negative_strip_is_found_with_its_location(scene):
 
 
 def test_spurious_minimum_is_found_as_critical_point_and_stuck_rollouts(scene):
-    pol = planted(scene, [([1.0, 0.0], -0.5, -0.3, 0.12, 60.0), ([0.0, 1.0], -0.3, -0.1, 0.12, 60.0)])
+    pol = planted(
+        scene, [([1.0, 0.0], -0.5, -0.3, 0.12, 60.0), ([0.0, 1.0], -0.3, -0.1, 0.12, 60.0)]
+    )
     xs = np.stack(np.meshgrid(np.linspace(0.5, 0.7, 201), np.linspace(0.3, 0.5, 201)), -1)
     x_min = xs.reshape(-1, 2)[np.argmin(pol.value(xs.reshape(-1, 2)))]
     result = falsify(pol, scene, **FAST)

@@ -90,9 +90,7 @@ def test_cluster_starts_keeps_one_per_cell_and_caps_spread_out():
 @pytest.mark.filterwarnings("ignore:Lyapunov training ended")
 def test_refine_adds_demonstrations_from_counterexamples_and_retrains(scene, start):
     demos, policy = start
-    res = refine(
-        policy, scene, demos, rounds=2, max_starts=3, epochs=10, falsify_with=FALSIFY
-    )
+    res = refine(policy, scene, demos, rounds=2, max_starts=3, epochs=10, falsify_with=FALSIFY)
     assert res.rounds, "the briefly trained policy must have counterexamples"
     first = res.rounds[0]
     assert first["total"] > 0 and sum(first["counterexamples"].values()) == first["total"]

@@ -102,6 +102,14 @@ def test_second_run_reuses_and_force_redoes(run, capsys):
     assert forced.metrics["models"]["seds"]["reused"] is False
 
 
+def test_plot_mse_across_outdirs(run, tmp_path):
+    _, out, _ = run
+    png = tmp_path / "mse.png"
+    assert main(["plot-mse", str(out), str(out / "unit_mse.npz"), "-o", str(png)]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert main(["plot-mse", str(tmp_path), "-o", str(png)]) == 2
+
+
 def test_cli_reports_bad_scene(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text(SMALL.replace("dimension = 2", "dimension = 5"))

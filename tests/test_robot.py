@@ -141,11 +141,11 @@ def test_casadi_fk_matches_numpy() -> None:
 def test_ik_reaches_targets_within_limits() -> None:
     robot = meca500()
     rng = np.random.default_rng(4)
-    q_true = rng.uniform(robot.lower * 0.5, robot.upper * 0.5, size=(30, 6))
-    q_true[:, 0] = rng.uniform(-0.6, 0.6, 30)
-    # Targets reachable with the payload at its held orientation: perturb reachable points.
-    res0 = solve_ik(robot, robot.payload_position(q_true) * 0 + [0.22, 0.0, 0.22])
-    assert res0.success.all()
+    # Round trip: the payload position of a configuration is reached again from the rest pose.
+    q_true = np.array([0.3, 0.4, 0.2, 0.1, -0.5, 0.0])
+    q_true = solve_ik(robot, robot.payload_position(q_true)).q[0]  # at the held orientation
+    res0 = solve_ik(robot, robot.payload_position(q_true))
+    assert res0.success.all() and res0.position_error[0] < 1e-6
     targets = rng.uniform([0.15, -0.12, 0.08], [0.3, 0.12, 0.28], size=(60, 3))
     res = solve_ik(robot, targets)
     assert res.success.mean() > 0.9

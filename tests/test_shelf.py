@@ -39,11 +39,14 @@ def test_about_1200_reachable_starts_on_top() -> None:
     scene = load_scene("shelf")
     robot = meca500()
     x, q = reachable_starts(scene, robot)
-    assert 1100 <= len(x) <= 1300
+    assert 1150 <= len(x) <= 1350
     assert np.all(x[:, 2] >= top_height(scene) - 1e-9)
     assert np.all(scene.is_free(x))
     np.testing.assert_allclose(robot.payload_position(q), x, atol=1e-6)
     assert np.all((q >= robot.lower) & (q <= robot.upper))
+    # Every link keeps d_safe at every start, and the payload-only count is larger.
+    assert robot_clearance(robot, scene, q[::50]).min() >= scene.safety_distance
+    assert len(reachable_starts(scene, robot, check_links=False)[0]) > len(x)
 
 
 def test_goal_configuration_keeps_links_off_the_shelf() -> None:

@@ -137,3 +137,40 @@ def test_bad_input() -> None:
     sim = simulator(robot, scene)
     with pytest.raises(SimulationError, match="reach"):
         track(sim, _attractor(scene), [0.09, 0.0, 0.07])
+
+
+def test_pybullet_backend_agrees_with_the_model_and_coal() -> None:
+    pytest.importorskip("pybullet")
+    scene, robot = load_scene("shelf"), meca500()
+    sim = simulator(robot, scene, backend="pybullet", width=160, height=120)
+    try:
+        rng = np.random.default_rng(2)
+        for q in rng.uniform(robot.lower, robot.upper, size=(5, 6)):
+            sim.set_joints(q)
+            np.testing.assert_allclose(sim.payload_position(), robot.payload_position(q), atol=1e-9)
+        targets = rng.uniform([0.2, -0.14, 0.1], [0.34, 0.14, 0.22], size=(25, 3))
+        res = solve_ik(robot, targets)
+        q = res.q[res.success]
+        d = robot_clearance(robot, scene, q)
+        names = robot.hull_names[1:]
+        obstacles = [o.name for o in scene.obstacles]
+        hits = 0
+        for b in range(len(q)):
+            sim.set_joints(q[b])
+            reported = {(c.robot_part, c.obstacle) for c in sim.contacts()}
+            for k, part in enumerate(names):
+                for j, obs in enumerate(obstacles):
+                    if d[b, k, j] < -1e-4:  # every penetration is reported ...
+                        assert (part, obs) in reported, (b, part, obs, d[b, k, j])
+                        hits += 1
+                    if (part, obs) in reported:  # ... and nothing beyond Bullet's 2 mm margin
+                        assert d[b, k, j] <= 2.5e-3, (b, part, obs, d[b, k, j])
+        assert hits >= 5
+        ok = track(sim, _attractor(scene), [0.2, 0.05, 0.12])
+        assert ok.reached and not ok.contacts
+        bad = track(sim, _attractor(scene), [0.3, 0.0, 0.25])
+        assert any(c.robot_part == "payload" and c.obstacle == "shelf_top" for c in bad.contacts)
+        frame = sim.render([(ok.payload[0], "start"), (scene.goal, "goal")])
+        assert frame.shape == (120, 160, 3) and frame.std() > 5
+    finally:
+        sim.close()

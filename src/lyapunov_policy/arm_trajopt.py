@@ -65,19 +65,30 @@ def reachable_starts(
     robot: RobotModel,
     step: float | None = None,
     min_height: float | None = None,
+    check_links: bool = True,
+    robot_obstacles: tuple[str, ...] = ("robot_base",),
     **ik: Any,
 ) -> tuple[FloatArray, FloatArray]:
     """Grid starts (K, 3) on top of the scene and their IK configurations (K, n).
 
     The scene's valid starts (free, at ``step``, default ``[demonstrations] grid_step``) at or
     above ``min_height`` (default :func:`top_height`) for which damped least-squares IK puts the
-    payload there at its held orientation, within the joint limits (``ik``: IKSettings keys).
+    payload there at its held orientation, within the joint limits (``ik``: IKSettings keys),
+    and, with ``check_links``, every link keeps d_safe from the obstacles too (coal; links
+    against ``robot_obstacles`` do not count).
     """
+    from .sim import robot_clearance
+
     x = scene.valid_starts(step)
     h = top_height(scene) if min_height is None else float(min_height)
     x = x[x[:, 2] >= h - 1e-9]
     res = solve_ik(robot, x, settings=IKSettings(), **ik)
-    return x[res.success], res.q[res.success]
+    x, q = x[res.success], res.q[res.success]
+    if check_links and len(x):
+        d = robot_clearance(robot, scene, q, robot_obstacles)  # (K, hulls, obstacles)
+        keep = d.min(axis=(1, 2)) >= scene.safety_distance
+        x, q = x[keep], q[keep]
+    return x, q
 
 
 @dataclass(frozen=True)
@@ -173,14 +184,14 @@ class ArmPlanner:
     def clearance(self, q: ArrayLike) -> FloatArray:
         """Signed distances (B, hulls, obstacles) at q (B, n), m (+inf: pairs that do not count)."""
         qa = np.atleast_2d(np.asarray(q, dtype=np.float64))
-        verts = self.robot.link_vertices(qa)[1:]
-        out = np.full((len(qa), len(verts), len(self.scene.obstacles)), np.inf)
+        tf = self.robot.forward_kinematics(qa)  # (B, n+1, 4, 4)
+        out = np.full((len(qa), len(self._hulls), len(self.scene.obstacles)), np.inf)
         for b in range(len(qa)):
-            for k, v in enumerate(verts):
-                hull = ConvexHull(v[b], name=self.hull_names[k])
+            for k, (h, i) in enumerate(zip(self._hulls, self._tf_index, strict=True)):
+                placed = h.at(tf[b, i, :3, 3], tf[b, i, :3, :3])  # shares the coal geometry
                 for j, obs in enumerate(self.scene.obstacles):
                     if self._checked[k, j]:
-                        out[b, k, j] = signed_distance(hull, obs.hull).distance
+                        out[b, k, j] = signed_distance(placed, obs.hull).distance
         return out
 
     def verify(self, joints: ArrayLike, dt: float) -> ArmVerification:
@@ -458,13 +469,118 @@ def save_arm_demonstrations(
     return demos.save(path, joints=q)
 
 
+# --------------------------------------------------------------------------------------------
+# Collection (process pool, one planner per worker)
+# --------------------------------------------------------------------------------------------
+
+_WORKER: dict[str, ArmPlanner] = {}
+
+
+def _init_arm_worker(
+    source: str, where: str, robot: RobotModel, settings: ArmTrajOptSettings
+) -> None:
+    import signal
+
+    from .scene import parse_scene
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    _WORKER["planner"] = ArmPlanner(parse_scene(source, where), robot, settings)
+
+
+def _plan_one(planner: ArmPlanner, start: FloatArray) -> ArmTrajOptResult:
+    """Plan from ``start``; an exception becomes a failed result (one bad start never ends a
+    collection)."""
+    try:
+        return planner.plan(start)
+    except Exception as exc:  # recorded as a failure with its message
+        n, N = planner.robot.n_joints, planner.N
+        nan = np.full((N + 1, 3), np.nan)
+        msg = f"Error: {type(exc).__name__}: {exc}"
+        return ArmTrajOptResult(
+            np.asarray(start, dtype=np.float64),
+            np.full((N + 1, n), np.nan),
+            nan,
+            nan,
+            float("nan"),
+            msg,
+            False,
+            ArmVerification(False, -np.inf, msg),
+            0.0,
+            0.0,
+        )
+
+
+def _plan_chunk(starts: FloatArray) -> list[ArmTrajOptResult]:
+    planner = _WORKER["planner"]
+    return [_plan_one(planner, x) for x in starts]
+
+
+@dataclass(frozen=True, eq=False)
+class ArmCollection:
+    """Outcome of :func:`collect_arm`."""
+
+    results: list[ArmTrajOptResult]  # one per start, in order
+    demonstrations: Demonstrations | None  # the successful ones (None: none succeeded)
+    joints: FloatArray  # (M, n) rad, stacked like demonstrations.positions
+    wall_time: float  # s
+    workers: int
+
+    @property
+    def n_success(self) -> int:
+        return sum(r.success for r in self.results)
+
+
+def collect_arm(
+    scene: Scene,
+    robot: RobotModel,
+    starts: ArrayLike | None = None,
+    limit: int | None = None,
+    workers: int = 1,
+    settings: ArmTrajOptSettings | None = None,
+    **overrides: Any,
+) -> ArmCollection:
+    """Joint-space demonstrations from ``starts`` (K, 3) (default: :func:`reachable_starts`),
+    thinned to ``limit`` evenly spread ones, on ``workers`` processes (``spawn`` pool, one
+    :class:`ArmPlanner` per process, rebuilt from the scene TOML)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from .collect import select_starts
+
+    s = build_settings(ArmTrajOptSettings, settings, **overrides)
+    t0 = time.perf_counter()
+    x = reachable_starts(scene, robot)[0] if starts is None else starts
+    x = select_starts(scene, x, limit)
+    if workers <= 1:
+        planner = ArmPlanner(scene, robot, s)
+        results = [_plan_one(planner, xi) for xi in x]
+    else:
+        import multiprocessing
+
+        if not scene.source:
+            raise SceneError(f"scene {scene.name!r} has no TOML source for the workers")
+        size = max(1, min(8, len(x) // (8 * workers) or 1))
+        chunks = [x[i : i + size] for i in range(0, len(x), size)]
+        ctx = multiprocessing.get_context("spawn")
+        args = (scene.source, scene.path or scene.name, robot, s)
+        with ProcessPoolExecutor(workers, ctx, _init_arm_worker, args) as pool:
+            results = [r for chunk in pool.map(_plan_chunk, chunks) for r in chunk]
+    good = [r for r in results if r.success]
+    if good:
+        demos, joints = arm_demonstrations(results, scene, robot)
+    else:
+        demos, joints = None, np.zeros((0, robot.n_joints))
+    return ArmCollection(results, demos, joints, time.perf_counter() - t0, max(1, workers))
+
+
 __all__ = [
+    "ArmCollection",
     "ArmPlanner",
     "ArmTrajOptResult",
     "ArmTrajOptSettings",
     "ArmVerification",
     "arm_demonstrations",
     "arm_trajopt_settings",
+    "collect_arm",
     "reachable_starts",
     "save_arm_demonstrations",
     "top_height",

@@ -494,10 +494,11 @@ def _decrease_bound(
     d_lo, d_hi, e_lo, e_hi = step
     s_lo, s_hi = _speed_bounds(policy, x_lo, x_hi)
     total = np.zeros(len(x_lo))
+    pad = 1e-15 * (np.abs(x_lo) + np.abs(x_hi) + np.abs(d_lo) + np.abs(d_hi))  # a few ulp
     for j in range(pieces):
         t0, t1 = j / pieces, (j + 1) / pieces
-        b_lo = x_lo + np.minimum(t0 * d_lo, t1 * d_lo)
-        b_hi = x_hi + np.maximum(t0 * d_hi, t1 * d_hi)
+        b_lo = x_lo + np.minimum(t0 * d_lo, t1 * d_lo) - pad
+        b_hi = x_hi + np.maximum(t0 * d_hi, t1 * d_hi) + pad
         g = ivl.bounds(b_lo, b_hi, gradient=True)
         dot = _dot_lower(g.g_lo, g.g_hi, e_lo, e_hi)  # NaN where the box holds the goal
         rise = -dt * np.where(dot >= 0, s_lo, s_hi) * dot
@@ -574,8 +575,6 @@ def certify(
         x_hi = x_lo + size * unit
         n = len(idx)
         evaluated += n
-        last = level == s.depth or evaluated >= s.max_cells
-        stopped_early = evaluated >= s.max_cells and level < s.depth
         centre = 0.5 * (x_lo + x_hi)
         half_diag = 0.5 * float(np.linalg.norm(size * unit))
         sd = scene.min_distance(centre) if scene.obstacles else np.full(n, np.inf)
@@ -591,10 +590,10 @@ def certify(
         status[blocked] = BLOCKED
         status[~free & ~blocked] = BOUNDARY
         status[in_goal] = GOAL
-        todo = free & ~in_goal
+        todo = free & ~in_goal & (v_lo > 0)  # (P) holds: try (D)
         step = _step_bounds(nominal, x_lo, x_hi, vb.g_lo, vb.g_hi, dt)
         reach_lo, reach_hi = x_lo + step[0], x_hi + step[1]
-        todo_idx = np.flatnonzero(free & ~in_goal & (v_lo > 0))
+        todo_idx = np.flatnonzero(todo)
         dec = np.full(n, np.inf)
         dec[todo_idx] = _decrease_bound(
             ivl,
@@ -607,7 +606,7 @@ def certify(
             eps,
             s.pieces,
         )
-        status[todo & (v_lo > 0) & (dec < 0)] = CERTIFIED
+        status[todo & (dec < 0)] = CERTIFIED
         open_ = np.flatnonzero(status == UNDECIDED)
         far_from_goal = np.linalg.norm(centre[open_] - scene.goal, axis=1) > goal_radius
         check = open_[far_from_goal]
@@ -615,6 +614,9 @@ def certify(
         refuted = nonpos | nodec
         status[check[refuted]] = REFUTED
         split = (status == UNDECIDED) | (status == BOUNDARY) | (status == REFUTED)
+        over_budget = evaluated + int(split.sum()) * 2**d > s.max_cells
+        stopped_early = over_budget and level < s.depth
+        last = level == s.depth or over_budget
         if last:
             status[(status == UNDECIDED) & meets_goal] = GOAL
             keep = np.ones(n, dtype=bool)

@@ -272,7 +272,6 @@ def falsify(
     policy: Policy,
     scene: Scene,
     settings: FalsifySettings | None = None,
-    progress: bool = False,
     **overrides: Any,
 ) -> Falsification:
     """Search ``scene``'s free workspace for counterexamples of ``policy`` (module docstring).

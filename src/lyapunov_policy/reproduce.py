@@ -36,6 +36,10 @@ from .scene import Scene, load_scene
 from .training import TrainResult, train
 
 METHODS = ("lyapunov", "seds")
+#: What reproduce asks of fit_lyapunov unless told otherwise: a wall-time budget that keeps the
+#: whole experiment within minutes on a laptop CPU, and one torch thread (the 128-wide network's
+#: small matrix products run faster on one thread than on two contended ones).
+LYAPUNOV_DEFAULTS: dict[str, Any] = {"time_budget": 240.0, "threads": 1}
 
 
 @dataclass(frozen=True)
@@ -47,7 +51,8 @@ class ReproduceSettings:
     workers: int | None = None  # trajectory-optimization processes; None: all CPUs
     device: str = "cpu"  # torch device for the Lyapunov network ("cpu" or "cuda")
     methods: tuple[str, ...] = METHODS  # which learners to run
-    lyapunov: dict[str, Any] = field(default_factory=dict)  # overrides for fit_lyapunov
+    # fit_lyapunov overrides, on top of LYAPUNOV_DEFAULTS
+    lyapunov: dict[str, Any] = field(default_factory=dict)
     seds: dict[str, Any] = field(default_factory=dict)  # overrides for fit_seds
     evaluation: dict[str, Any] = field(default_factory=dict)  # overrides for EvaluateSettings
     collect: dict[str, Any] = field(default_factory=dict)  # overrides for collect()
@@ -130,7 +135,7 @@ def _train(
     progress: bool,
 ) -> tuple[Policy, dict[str, Any]]:
     path = outdir / f"{method}.lp"
-    overrides = dict(s.lyapunov if method == "lyapunov" else s.seds)
+    overrides = dict({**LYAPUNOV_DEFAULTS, **s.lyapunov} if method == "lyapunov" else s.seds)
     key = _sha(
         demos_fingerprint(train_demos).encode(),
         json.dumps(
@@ -251,7 +256,7 @@ def reproduce(
             "validation_fraction": s.validation_fraction,
             "seed": s.seed,
             "device": s.device,
-            "lyapunov": s.lyapunov,
+            "lyapunov": {**LYAPUNOV_DEFAULTS, **s.lyapunov},
             "seds": s.seds,
             "evaluation": ev_settings.__dict__,
             "modulation": modulation,
@@ -324,6 +329,8 @@ def _figures(
             save_figure(ax.figure, str(out / f"field_{method}.png"))
             files.append(out / f"field_{method}.png")
     errors = {scene.name: {m: evaluations[m].unit_mse for m in policies}}
+    save_unit_mse(out / "unit_mse.npz", scene.name, errors[scene.name])
+    files.append(out / "unit_mse.npz")
     fig, _ = mse_boxplot(errors, title=f"{scene.name}: unit-vector MSE on validation data")
     save_figure(fig, str(out / "mse_boxplot.png"))
     files.append(out / "mse_boxplot.png")
@@ -340,6 +347,28 @@ def _figures(
     save_figure(fig, str(out / "lyapunov_values.png"))
     files.append(out / "lyapunov_values.png")
     return files
+
+
+def save_unit_mse(path: Path, scene: str, errors: dict[str, Any]) -> None:
+    """Per-point unit-vector errors of each method (for box plots across scenes)."""
+    from .io import atomic_path
+
+    with atomic_path(path, suffix=".npz") as tmp:
+        np.savez_compressed(
+            tmp, scene=np.str_(scene), **{m: np.asarray(e) for m, e in errors.items()}
+        )
+
+
+def load_unit_mse(path: str | Path) -> tuple[str, dict[str, Any]]:
+    """(scene name, {method: per-point errors}) written by :func:`save_unit_mse`."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "unit_mse.npz"
+    try:
+        with np.load(p, allow_pickle=False) as f:
+            return str(f["scene"]), {k: f[k] for k in f.files if k != "scene"}
+    except (OSError, KeyError, ValueError) as exc:
+        raise LyapunovPolicyError(f"{p}: not a unit_mse.npz written by reproduce ({exc})") from None
 
 
 def _pct(x: float | None) -> str:
@@ -448,8 +477,13 @@ def render_report(scene: Scene, metrics: dict[str, Any], files: list[str]) -> st
         "|---|---|---|---|---|",
     ]
     for m, rec in metrics["models"].items():
+        viol = dict(rec.get("violations") or {})
+        pairs = viol.pop("pairs", None)
+        text = ", ".join(f"{k} {v}" for k, v in viol.items()) or "none"
+        if pairs is not None:
+            text += f" (of {pairs} training pairs)"
         lines.append(
-            f"| {m} | {rec.get('status')} | {rec.get('violations')} "
+            f"| {m} | {rec.get('status')} | {text} "
             f"| {_num(rec.get('wall_time_s'), '.1f')} | {rec.get('reused')} |"
         )
     lines += ["", "## Wall times", "", "| stage | seconds |", "|---|---|"]

@@ -52,6 +52,18 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_plot_mse(args: argparse.Namespace) -> int:
+    from ..plotting.evaluation import mse_boxplot
+    from ..plotting.scene import save_figure
+    from ..reproduce import load_unit_mse
+
+    errors = dict(load_unit_mse(d) for d in args.outdirs)
+    fig, _ = mse_boxplot(errors, title="Unit-vector MSE per method and scene")
+    save_figure(fig, args.output)
+    print(f"wrote {args.output}")
+    return 0
+
+
 def register(sub: Subparsers) -> None:
     p = sub.add_parser(
         "evaluate",
@@ -80,3 +92,10 @@ def register(sub: Subparsers) -> None:
     r.add_argument("--time-budget", type=float, default=None, help="Lyapunov training seconds")
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.set_defaults(func=_cmd_reproduce)
+
+    b = sub.add_parser(
+        "plot-mse", help="box plot of the unit-vector MSE across reproduce output directories"
+    )
+    b.add_argument("outdirs", nargs="+", help="reproduce output directories (or unit_mse.npz)")
+    b.add_argument("-o", "--output", required=True, help="PNG to write")
+    b.set_defaults(func=_cmd_plot_mse)

@@ -113,6 +113,7 @@ def _cmd_refine(args: argparse.Namespace) -> int:
         max_starts=args.max_starts,
         epochs=args.epochs,
         seed=args.seed,
+        kinds=tuple(args.kinds) if args.kinds else None,
         falsify_with=_falsify_overrides(args),
         progress=not args.quiet,
     )
@@ -151,6 +152,8 @@ def _falsify_options(p: argparse.ArgumentParser) -> None:
 
 
 def register(sub: Any) -> None:
+    from ..falsify import KINDS
+
     p = sub.add_parser(
         "falsify",
         help="search the free workspace for counterexamples to stability",
@@ -191,6 +194,12 @@ def register(sub: Any) -> None:
     p.add_argument("--time-budget", type=_positive(float), help="s of wall time")
     p.add_argument("--max-starts", type=_positive(int), default=20, help="per round")
     p.add_argument("--epochs", type=_positive(int), default=300, help="per round")
+    p.add_argument(
+        "--kinds",
+        nargs="+",
+        choices=KINDS,
+        help="counterexample kinds that seed demonstrations (default: all)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _falsify_options(p)
     p.set_defaults(func=_cmd_refine)

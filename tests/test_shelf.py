@@ -33,6 +33,9 @@ def test_shelf_loads_and_goal_is_under_the_top_board() -> None:
         np.sort(scene.robot.vertices, axis=0), np.sort(payload.vertices, axis=0), atol=1e-12
     )
     assert np.all(scene.velocity_limit > 0) and scene.seds_components == 3
+    # Dense evaluation grid: free starts, and few enough for 3D rollouts on 2 cores.
+    dense = scene.dense_starts()
+    assert 5000 < len(dense) < 20000 and np.all(scene.is_free(dense[::97]))
 
 
 def test_about_1200_reachable_starts_on_top() -> None:

@@ -354,9 +354,9 @@ def save_unit_mse(path: Path, scene: str, errors: dict[str, Any]) -> None:
     from .io import atomic_path
 
     with atomic_path(path, suffix=".npz") as tmp:
-        np.savez_compressed(
-            tmp, scene=np.str_(scene), **{m: np.asarray(e) for m, e in errors.items()}
-        )
+        arrays: dict[str, Any] = {m: np.asarray(e) for m, e in errors.items()}
+        arrays["scene"] = np.str_(scene)
+        np.savez_compressed(tmp, **arrays)
 
 
 def load_unit_mse(path: str | Path) -> tuple[str, dict[str, Any]]:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import shutil
 
+import numpy as np
 import pytest
 
 from lyapunov_policy import load_demonstrations, load_policy, parse_scene
@@ -115,3 +117,60 @@ def test_cli_reports_bad_scene(tmp_path, capsys):
     bad.write_text(SMALL.replace("dimension = 2", "dimension = 5"))
     assert main(["reproduce", str(bad), "-o", str(tmp_path / "o")]) == 2
     assert "key 'dimension'" in capsys.readouterr().err
+
+
+GUARANTEES = {
+    "guarantees": True,
+    "methods": ("lyapunov",),
+    "refine": {"rounds": 1, "epochs": 20, "max_starts": 2},
+    # A demanding decrease (ε = 0.5 per step) so that the falsifier finds no_decrease points
+    # and the one round plans demonstrations and retrains.
+    "falsify": {
+        "adversarial_starts": 4,
+        "adversarial_steps": 5,
+        "max_rollouts": 20,
+        "epsilon": 0.5,
+    },
+    "certify": {"depth": 2, "cell_size": 0.25},
+}
+
+
+def test_guarantees_refine_and_certify(run, tmp_path):
+    scene, out, plain = run
+    assert "guarantees" not in plain.metrics and "refine_s" not in plain.metrics["wall_times_s"]
+    shutil.copy(out / "demos.npz", tmp_path / "demos.npz")  # reuse the demonstrations
+    result = reproduce(scene, tmp_path, progress=False, **{**TINY, **GUARANTEES})
+    for name in ("lyapunov.lp", "lyapunov_refined.lp", "certificate_summary.json"):
+        assert (tmp_path / name).is_file(), name
+    assert (tmp_path / "certificate.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert load_policy(tmp_path / "lyapunov_refined.lp").kind == "lyapunov"
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    g = metrics["guarantees"]
+    assert set(g) == {"refinement", "certificate", "settings"}
+    ref, cert = g["refinement"], g["certificate"]
+    assert ref["status"] in ("clean", "no_new_demonstrations", "budget")
+    assert ref["rounds_run"] == len(ref["rounds"]) == 1
+    assert ref["rounds"][0]["counterexamples"]["no_decrease"] > 0
+    assert ref["demonstrations_added"] >= 1 and ref["rounds"][0]["train_status"] != "skipped"
+    assert (
+        ref["demonstrations"] == metrics["demonstrations"]["training"] + ref["demonstrations_added"]
+    )
+    trained, refined = (load_policy(tmp_path / f) for f in ("lyapunov.lp", "lyapunov_refined.lp"))
+    x = np.array([[0.2, 0.8], [0.3, 0.1]])
+    assert not np.allclose(trained.value(x), refined.value(x))  # retraining changed V
+    assert ref["counterexamples_per_round"] == [r["total"] for r in ref["rounds"]]
+    assert set(ref["final_counterexamples"]) >= {"nonpositive", "no_decrease", "stuck"}
+    assert "left_limits" not in g["settings"]["refine"]["kinds"]
+    assert 0.0 <= cert["certified_fraction"] <= 1.0 and cert["free_area"] > 0
+    assert cert["rho_sublevel"] <= cert["rho"]
+    assert sum(cert["counts"].values()) > 0 and cert["wall_time_s"] > 0
+    summary = json.loads((tmp_path / "certificate_summary.json").read_text())
+    assert "leaves" not in summary
+    assert summary["certified_fraction"] == cert["certified_fraction"]
+    assert metrics["wall_times_s"]["refine_s"] > 0 and metrics["wall_times_s"]["certify_s"] > 0
+    report = (tmp_path / "report.md").read_text()
+    section = report.split("## Guarantees", 1)[1].split("\n## ", 1)[0]
+    assert f"{100 * cert['certified_fraction']:.2f}% of the free area" in section
+    assert "V > 0" in section and "ρ_sublevel" in section
+    assert "![certificate.png](certificate.png)" in report
+    assert result.metrics["guarantees"]["certificate"] == cert

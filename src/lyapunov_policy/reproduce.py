@@ -8,8 +8,13 @@ Stages (each timed, each printed as it runs):
 3. the Lyapunov policy and SEDS trained on the training trajectories (reused from
    ``lyapunov.lp`` / ``seds.lp`` when they exist and were trained on the same data with the same
    settings, as recorded in ``OUTDIR/state.json``);
-4. both evaluated with and without obstacle avoidance (:func:`evaluation.evaluate`);
-5. figures, ``metrics.json`` and ``report.md``.
+4. optionally (``guarantees=True``, issue 10) the Lyapunov policy refined by
+   counterexample-guided demonstrations (:func:`refine.refine` on the training trajectories,
+   saved as ``lyapunov_refined.lp``; ``lyapunov.lp`` stays as trained) and certified
+   (:func:`certify.certify`: ``certificate.png``, ``certificate_summary.json``); the
+   evaluation then evaluates the refined policy. This stage is always recomputed;
+5. both evaluated with and without obstacle avoidance (:func:`evaluation.evaluate`);
+6. figures, ``metrics.json`` and ``report.md``.
 
 ``force=True`` redoes every stage. Every file is written atomically.
 """
@@ -40,6 +45,16 @@ METHODS = ("lyapunov", "seds")
 #: whole experiment within minutes on a laptop CPU, and one torch thread (the 128-wide network's
 #: small matrix products run faster on one thread than on two contended ones).
 LYAPUNOV_DEFAULTS: dict[str, Any] = {"time_budget": 240.0, "threads": 1}
+#: What the guarantees stage asks of refine() unless told otherwise: a modest budget (two
+#: rounds, 200 retraining epochs each, at most 4 minutes).
+REFINE_DEFAULTS: dict[str, Any] = {"rounds": 2, "time_budget": 240.0, "epochs": 200}
+#: Counterexample kinds refinement cannot fix: starts on the limits whose first modulated step
+#: leaves the box by a hair (a property of the modulation, not of V); they do not seed
+#: demonstrations unless ``refine={"kinds": ...}`` says so.
+REFINE_EXCLUDED_KINDS = ("left_limits",)
+#: What the guarantees stage asks of certify() unless told otherwise: the default base grid
+#: (scene.scale / 16) split 6 times (about 1 to 3 minutes on hallway on 2 cores).
+CERTIFY_DEFAULTS: dict[str, Any] = {"depth": 6}
 
 
 @dataclass(frozen=True)
@@ -61,6 +76,10 @@ class ReproduceSettings:
     # workspace: docs/modulation.md). Pass {"influence": None} for the paper's unbounded form.
     modulation: dict[str, Any] = field(default_factory=dict)
     field_resolution: int = 150  # grid resolution of the field figures
+    guarantees: bool = False  # refine and certify the Lyapunov policy before evaluating it
+    refine: dict[str, Any] = field(default_factory=dict)  # refine() overrides (REFINE_DEFAULTS)
+    falsify: dict[str, Any] = field(default_factory=dict)  # FalsifySettings of refine's falsifier
+    certify: dict[str, Any] = field(default_factory=dict)  # certify() overrides (CERTIFY_DEFAULTS)
 
 
 @dataclass
@@ -189,6 +208,11 @@ def reproduce(
     for m in s.methods:
         if m not in METHODS:
             raise LyapunovPolicyError(f"unknown method {m!r} (choose from {', '.join(METHODS)})")
+    if s.guarantees and "lyapunov" not in s.methods:
+        raise LyapunovPolicyError(
+            f"guarantees=True refines and certifies the Lyapunov policy, but methods is "
+            f"{s.methods}: add 'lyapunov'"
+        )
     sc = load_scene(scene) if isinstance(scene, str) else scene
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
@@ -218,6 +242,13 @@ def reproduce(
         json.dumps({"demos": demos_fingerprint(demos), "models": models}, indent=2),
     )
 
+    guarantees: dict[str, Any] | None = None
+    guarantee_files: list[Path] = []
+    if s.guarantees:
+        policies["lyapunov"], guarantees, guarantee_files = _guarantees(
+            sc, policies["lyapunov"], train_demos, out, s, times, progress
+        )
+
     ev_settings = EvaluateSettings(**{"seed": s.seed, **s.evaluation})
     modulation = {"influence": 0.1 * sc.scale, **s.modulation}
     evaluations: dict[str, Evaluation] = {}
@@ -234,9 +265,10 @@ def reproduce(
 
     t = time.perf_counter()
     files = _figures(sc, demos, val_demos, policies, evaluations, out, s, modulation)
+    files += guarantee_files
     times["figures_s"] = time.perf_counter() - t
 
-    metrics = {
+    metrics: dict[str, Any] = {
         "scene": sc.name,
         "library_version": __version__,
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
@@ -262,12 +294,135 @@ def reproduce(
             "modulation": modulation,
         },
     }
+    if guarantees is not None:
+        metrics["guarantees"] = guarantees
+        metrics["settings"]["guarantees"] = guarantees["settings"]
     write_text(out / "metrics.json", json.dumps(metrics, indent=2, default=_json_default))
     files.append(out / "metrics.json")
     write_text(out / "report.md", render_report(sc, metrics, [f.name for f in files]))
     files.append(out / "report.md")
     _say(f"done: {out / 'report.md'}", progress)
     return ReproduceResult(out, metrics, evaluations, files)
+
+
+def _guarantees(
+    scene: Scene,
+    policy: Policy,
+    train_demos: Demonstrations,
+    out: Path,
+    s: ReproduceSettings,
+    times: dict[str, float],
+    progress: bool,
+) -> tuple[Policy, dict[str, Any], list[Path]]:
+    """Refine ``policy`` on the training demonstrations, then certify the result.
+
+    Writes ``lyapunov_refined.lp``, ``certificate_summary.json`` and (2D) ``certificate.png``;
+    returns the refined policy, the ``metrics["guarantees"]`` record and the files written.
+    Stage wall times go into ``times`` (``refine_s``, ``certify_s``).
+    """
+    from .certify import certify
+    from .falsify import KINDS
+    from .io import atomic_path
+    from .lyapunov import LyapunovPolicy
+    from .refine import refine
+
+    if not isinstance(policy, LyapunovPolicy):
+        raise LyapunovPolicyError(
+            f"guarantees need a Lyapunov network policy, lyapunov.lp holds {policy.kind!r}"
+        )
+    kinds = tuple(k for k in KINDS if k not in REFINE_EXCLUDED_KINDS)
+    refine_overrides = {"kinds": kinds, "seed": s.seed, **REFINE_DEFAULTS, **s.refine}
+    falsify_overrides = {"seed": s.seed, **s.falsify}
+    certify_overrides = {**CERTIFY_DEFAULTS, **s.certify}
+
+    t = time.perf_counter()
+    _say(
+        f"refining lyapunov: up to {refine_overrides['rounds']} rounds of falsify → plan → "
+        f"retrain on {train_demos.n_trajectories} training trajectories",
+        progress,
+    )
+    refined = refine(
+        policy,
+        scene,
+        train_demos,
+        falsify_with=falsify_overrides,
+        progress=progress,
+        **refine_overrides,
+    )
+    refined.policy.save(out / "lyapunov_refined.lp")
+    times["refine_s"] = time.perf_counter() - t
+    for row in refined.rounds:
+        _say(
+            f"  round {row['round']}: {row['total']} counterexamples, {row['planned']} "
+            f"demonstrations added, training {row['train_status']}",
+            progress,
+        )
+    _say(
+        f"  refinement {refined.status}: {refined.demonstrations_added} demonstrations added; "
+        f"counterexamples left {refined.final.counts()}",
+        progress,
+    )
+
+    t = time.perf_counter()
+    _say(f"certifying the refined lyapunov policy ({certify_overrides})", progress)
+    cert = certify(refined.policy, scene, progress=progress, **certify_overrides)
+    summary = cert.summary()
+    with atomic_path(out / "certificate_summary.json", suffix=".json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=1, default=_json_default), encoding="utf-8")
+    files = [out / "lyapunov_refined.lp", out / "certificate_summary.json"]
+    if scene.dimension == 2:
+        from .plotting.certificate import plot_certificate
+
+        plot_certificate(
+            cert,
+            scene,
+            refined.policy,
+            path=str(out / "certificate.png"),
+            resolution=s.field_resolution,
+        )
+        files.append(out / "certificate.png")
+    times["certify_s"] = time.perf_counter() - t
+    _say(
+        f"  {100 * cert.certified_fraction:.2f}% of the free area certified, "
+        f"rho {cert.rho:.4g}, rho_sublevel {cert.rho_sublevel:.4g}",
+        progress,
+    )
+    record = {
+        "refinement": {
+            "status": refined.status,
+            "rounds": refined.rounds,
+            "rounds_run": len(refined.rounds),
+            "counterexamples_per_round": [r["total"] for r in refined.rounds],
+            "demonstrations_added": refined.demonstrations_added,
+            "demonstrations": refined.demos.n_trajectories,
+            "final_counterexamples": refined.final.counts(),
+            "final_falsifier": {
+                "grid_points": refined.final.n_grid,
+                "rollouts": refined.final.n_rollouts,
+            },
+            "wall_time_s": refined.wall_time,
+        },
+        "certificate": {
+            k: summary[k]
+            for k in (
+                "certified_fraction",
+                "rho",
+                "rho_sublevel",
+                "region_of_attraction_area",
+                "region_of_attraction_fraction",
+                "free_area",
+                "counts",
+                "areas",
+                "counterexamples",
+            )
+        }
+        | {"wall_time_s": cert.elapsed},
+        "settings": {
+            "refine": refined.settings,
+            "certify": summary["settings"],
+        },
+    }
+    return refined.policy, record, files
 
 
 def _json_default(obj: Any) -> Any:
@@ -420,6 +575,73 @@ def _verdict(method: str, results: dict[str, Any], model: dict[str, Any]) -> str
     return f"- **{method}**: " + "; ".join(parts) + "."
 
 
+def _guarantees_section(g: dict[str, Any]) -> list[str]:
+    """The "## Guarantees" section of the report from ``metrics["guarantees"]``."""
+    ref, cert = g["refinement"], g["certificate"]
+    counts = cert["counts"]
+    lines = [
+        "",
+        "## Guarantees",
+        "",
+        "The Lyapunov policy evaluated above is the *refined* one (`lyapunov_refined.lp`; "
+        "`lyapunov.lp` is the policy as trained). Refinement: the falsifier searched the free "
+        "workspace (dense grid, gradient-based adversarial search on V, and rollouts with the "
+        "falsifier's default obstacle modulation) for counterexamples; trajectory optimization "
+        "planned new training demonstrations from the clustered ones and the network was "
+        "retrained from its weights.",
+        "",
+        f"- refinement: {ref['status']} after {ref['rounds_run']} round(s), "
+        f"{ref['demonstrations_added']} demonstrations added "
+        f"({ref['demonstrations']} training trajectories in all), "
+        f"{_num(ref['wall_time_s'], '.1f')} s",
+        "",
+        "| round | counterexamples found | starts tried | demonstrations added "
+        "| training | counterexamples after |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in ref["rounds"]:
+        after = r.get("after")
+        lines.append(
+            f"| {r['round']} | {r['total']} ({_kinds(r['counterexamples'])}) | {r['starts']} "
+            f"| {r['planned']} | {r['train_status']} "
+            f"| {'—' if after is None else f'{sum(after.values())} ({_kinds(after)})'} |"
+        )
+    final = ref["final_counterexamples"]
+    lines += [
+        "",
+        f"Falsifier on the final policy ({ref['final_falsifier']['grid_points']} free grid "
+        f"points, {ref['final_falsifier']['rollouts']} rollouts): "
+        f"{sum(final.values())} counterexamples — "
+        + ", ".join(f"{k} {v}" for k, v in final.items())
+        + ". The falsifier samples: finding nothing would be evidence, not proof; the "
+        "certificate below is the proof.",
+        "",
+        "Certificate (sound, by interval arithmetic through the network, not by sampling): on "
+        "every *certified* cell of the free workspace, V > 0 and one Euler step of the nominal "
+        "policy (no obstacle modulation) at the rollout dt decreases V by the factor (1 − ε). "
+        "Every rollout of the nominal policy that starts in a certified cell with V < ρ stays in "
+        "certified cells (inside the limits, at least d_safe from every obstacle) until it "
+        "reaches the goal cells; {V < ρ_sublevel} within the workspace lies entirely in "
+        "certified or goal cells.",
+        "",
+        f"- certified: {_pct(cert['certified_fraction'])} of the free area "
+        f"({counts['certified']} certified, {counts['refuted']} refuted, "
+        f"{counts['undecided']} undecided, {counts['goal']} goal cells; "
+        f"{counts['boundary']} boundary and {counts['blocked']} blocked cells are not free)",
+        f"- ρ = {_num(cert['rho'], '.4g')}: certified region of attraction covers at least "
+        f"{_pct(cert['region_of_attraction_fraction'])} of the free area; "
+        f"ρ_sublevel = {_num(cert['rho_sublevel'], '.4g')}",
+        f"- {cert['counterexamples']} refuted cell centres (points where V ≤ 0 or V does not "
+        f"decrease); certification took {_num(cert['wall_time_s'], '.1f')} s",
+    ]
+    return lines
+
+
+def _kinds(counts: dict[str, int]) -> str:
+    text = ", ".join(f"{k} {v}" for k, v in counts.items() if v)
+    return text or "none"
+
+
 def render_report(scene: Scene, metrics: dict[str, Any], files: list[str]) -> str:
     """The Markdown report: metric table, figures, settings, verdicts."""
     res = metrics["results"]
@@ -486,6 +708,8 @@ def render_report(scene: Scene, metrics: dict[str, Any], files: list[str]) -> st
             f"| {m} | {rec.get('status')} | {text} "
             f"| {_num(rec.get('wall_time_s'), '.1f')} | {rec.get('reused')} |"
         )
+    if "guarantees" in metrics:
+        lines += _guarantees_section(metrics["guarantees"])
     lines += ["", "## Wall times", "", "| stage | seconds |", "|---|---|"]
     for k, v in metrics["wall_times_s"].items():
         lines.append(f"| {k.removesuffix('_s')} | {v:.1f} |")
@@ -496,6 +720,9 @@ def render_report(scene: Scene, metrics: dict[str, Any], files: list[str]) -> st
         "field_seds.png": "SEDS: V = ‖x − x*‖² (colour, contours), streamlines with avoidance.",
         "mse_boxplot.png": "Unit-vector MSE on validation demonstrations (log scale).",
         "lyapunov_values.png": "V / V(x_0) along validation demonstrations and rollouts.",
+        "certificate.png": "Certificate of the refined Lyapunov policy: certified (green), "
+        "refuted (red), undecided (grey) and goal (blue) cells; V = ρ (solid), "
+        "V = ρ_sublevel (dashed).",
     }
     for f in files:
         if f.endswith(".png"):

@@ -9,6 +9,16 @@ import json
 from ..cli import Subparsers
 
 
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from ..dataset import load_demonstrations
     from ..evaluation import evaluate
@@ -47,6 +57,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         seed=args.seed,
         lyapunov=lyap,
         methods=tuple(m.strip() for m in args.methods.split(",") if m.strip()),
+        guarantees=args.guarantees,
+        refine={} if args.refine_rounds is None else {"rounds": args.refine_rounds},
+        certify={} if args.certify_depth is None else {"depth": args.certify_depth},
     )
     print(f"report: {result.outdir / 'report.md'}")
     return 0
@@ -90,6 +103,24 @@ def register(sub: Subparsers) -> None:
     r.add_argument("--methods", default="lyapunov,seds", help="comma-separated methods to run")
     r.add_argument("--epochs", type=int, default=None, help="Lyapunov training epoch budget")
     r.add_argument("--time-budget", type=float, default=None, help="Lyapunov training seconds")
+    r.add_argument(
+        "--guarantees",
+        action="store_true",
+        help="refine the Lyapunov policy by counterexample-guided demonstrations and certify it "
+        "before evaluating it (adds minutes)",
+    )
+    r.add_argument(
+        "--refine-rounds",
+        type=_non_negative_int,
+        default=None,
+        help="with --guarantees (default 2)",
+    )
+    r.add_argument(
+        "--certify-depth",
+        type=_non_negative_int,
+        default=None,
+        help="with --guarantees (default 6)",
+    )
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.set_defaults(func=_cmd_reproduce)
 

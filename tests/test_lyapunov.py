@@ -31,6 +31,7 @@ from lyapunov_policy.lyapunov import (
     count_violations,
     default_hidden,
     fit_lyapunov,
+    workspace_points,
 )
 from lyapunov_policy.policy import SpeedProfile
 from lyapunov_policy.training import train
@@ -488,3 +489,111 @@ def test_cli_train_exits_1_when_violated(tmp_path: Path, capsys) -> None:
     assert code == 1
     assert "not a valid Lyapunov policy" in capsys.readouterr().err
     assert load_policy(out).info["status"] == "violated"
+
+
+# ---------------------------------------------------------------------------------------------
+# The optional workspace (radial) condition
+# ---------------------------------------------------------------------------------------------
+
+
+def arc_demos() -> Demonstrations:
+    """Two arcs that wind 3/4 of a turn around the goal (the origin) while closing in on it."""
+    dt, trajs = 0.05, []
+    for r0 in (1.0, 1.15):
+        t = np.linspace(0.0, 1.0, 60)
+        angle, radius = np.pi / 2 + 1.5 * np.pi * t, r0 * (1.0 - t) ** 0.7
+        pos = np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1)
+        pos[-1] = 0.0
+        trajs.append((pos, np.vstack([np.diff(pos, axis=0) / dt, np.zeros((1, 2))])))
+    return Demonstrations.from_trajectories(trajs, np.zeros(2), dt)
+
+
+def _box(d: Demonstrations, pad: float) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = d.positions.min(axis=0), d.positions.max(axis=0)
+    return lo - pad * np.max(hi - lo), hi + pad * np.max(hi - lo)
+
+
+def _grid(lo: np.ndarray, hi: np.ndarray, n: int) -> np.ndarray:
+    axes = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n))
+    return np.stack(axes, axis=-1).reshape(-1, 2)
+
+
+def _radial_violations(policy: LyapunovPolicy, x: np.ndarray) -> int:
+    _, g = policy.kernel.batch(x)
+    return int(np.sum(np.sum(g * (x - policy.goal), axis=1) <= 0))
+
+
+def _stalled_rollouts(policy: LyapunovPolicy, x: np.ndarray, h: float, steps: int = 800) -> int:
+    """Euler steps of length min(h, ‖x‖) along the policy's direction; runs left > 2h away."""
+    for _ in range(steps):
+        r = np.linalg.norm(x - policy.goal, axis=1, keepdims=True)
+        x = x + policy.direction(x) * np.minimum(h, r)
+    return int(np.sum(np.linalg.norm(x - policy.goal, axis=1) > 2 * h))
+
+
+def test_workspace_condition_removes_critical_points() -> None:
+    d = arc_demos()
+    lo, hi = _box(d, 0.1)
+    h = 0.01 * float(np.max(hi - lo))
+    common = {"epochs": 300, "seed": 1, **FAST}
+    plain = fit_lyapunov(d, **common)
+    # Without the condition V has critical points in the box: ∇V points away from the goal
+    # on part of a grid and Euler rollouts from the grid stall there.
+    assert _radial_violations(plain.policy, _grid(lo, hi, 40)) > 0
+    assert _stalled_rollouts(plain.policy, _grid(lo, hi, 15), h) > 0
+    assert "workspace" not in plain.violations
+    res = fit_lyapunov(d, workspace_points=256, workspace_pad=0.3, **common)
+    assert res.status in ("converged", "budget")
+    assert res.violations["workspace"] == 0 and res.violations["workspace_points"] == 256
+    assert res.violations["positivity"] == 0 and res.violations["decrease"] == 0
+    assert "violations_workspace" in res.history[-1]
+    x_ws = workspace_points(d, res.policy.settings)
+    assert x_ws.shape == (256, 2) and _radial_violations(res.policy, x_ws) == 0
+    # ... and on a dense grid between the points; every grid rollout reaches the goal.
+    assert _radial_violations(res.policy, _grid(lo, hi, 60)) == 0
+    assert _stalled_rollouts(res.policy, _grid(lo, hi, 15), h) == 0
+
+
+def test_workspace_points_are_fixed_and_inside_the_box() -> None:
+    d = arc_demos()
+    s = LyapunovSettings(workspace_points=64, workspace_box=((-2.0, -1.0), (1.0, 3.0)))
+    a, b = workspace_points(d, s), workspace_points(d, s)
+    assert np.array_equal(a, b) and a.shape == (64, 2)
+    assert np.all(a >= [-2.0, -1.0]) and np.all(a <= [1.0, 3.0])
+    lo, hi = _box(d, 0.25)
+    c = workspace_points(d, LyapunovSettings(workspace_points=64, workspace_pad=0.25))
+    assert np.all(c >= lo - 1e-12) and np.all(c <= hi + 1e-12)
+    assert c[:, 0].max() > d.positions[:, 0].max()  # the pad reaches outside the data
+    assert workspace_points(d, LyapunovSettings()).shape == (0, 2)
+
+
+def test_workspace_off_by_default_is_bit_identical(demos) -> None:
+    a = fit_lyapunov(demos, epochs=8, seed=3, **FAST)
+    b = fit_lyapunov(demos, epochs=8, seed=3, workspace_points=0, **FAST)
+    c = fit_lyapunov(demos, epochs=8, seed=3, workspace_points=32, **FAST)
+    wa, wb = (r.policy.net.arrays() for r in (a, b))
+    assert all(np.array_equal(wa[k], wb[k]) for k in wa)
+    # The option is bookkept when on (whether it moves the weights depends on the data).
+    assert "violations_workspace" in c.history[0] and c.violations["workspace_points"] == 32
+    assert [r["loss"] for r in a.history] == [r["loss"] for r in b.history]
+    assert set(a.history[0]) == set(b.history[0]) and "violations_workspace" not in a.history[0]
+    assert a.violations == b.violations and set(a.violations) == {"positivity", "decrease", "pairs"}
+
+
+def test_workspace_state_round_trips_and_bad_settings_raise(tmp_path: Path) -> None:
+    d = arc_demos()
+    res = fit_lyapunov(d, epochs=5, workspace_points=32, **FAST)
+    ts = res.policy.training_state
+    assert ts is not None and ts.lambda_workspace.shape == (32,)
+    loaded = load_policy(res.policy.save(tmp_path / "m.lp"))
+    assert isinstance(loaded, LyapunovPolicy) and loaded.training_state is not None
+    np.testing.assert_array_equal(loaded.training_state.lambda_workspace, ts.lambda_workspace)
+    assert count_violations(loaded, d) == res.violations
+    with pytest.raises(TrainingError, match="workspace_points"):
+        fit_lyapunov(d, workspace_points=-1, **FAST)
+    with pytest.raises(TrainingError, match="lower < upper"):
+        fit_lyapunov(d, workspace_points=8, workspace_box=((0.0, 0.0), (1.0, -1.0)), **FAST)
+    with pytest.raises(TrainingError, match="corners"):
+        fit_lyapunov(d, workspace_points=8, workspace_box=1.0, **FAST)
+    with pytest.raises(TrainingError, match="3-D corners"):
+        fit_lyapunov(d, workspace_points=8, workspace_box=((0, 0, 0), (1, 1, 1)), **FAST)

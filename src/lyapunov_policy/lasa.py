@@ -274,6 +274,8 @@ class LasaSettings:
     test_time_factor: float = 2.0  # test rollouts run at most this × their demo's duration
     grid_dt_factor: float = 5.0  # grid rollouts step by this × the shape's mean sample step
     grid_time_factor: float = 5.0  # grid rollouts run at most this × the longest demonstration
+    stall_window: float = 0.1  # final speed: net displacement over this last fraction of steps
+    stall_speed: float = 0.05  # stalled: final speed <= this × the mean demonstrated speed
     stream_resolution: int = 30  # figure: streamline field sampled on this many points per axis
 
 
@@ -289,6 +291,8 @@ def _lasa_settings(base: LasaSettings | None, overrides: dict[str, Any]) -> Lasa
         (s.grid_dt_factor > 0, "grid_dt_factor must be > 0"),
         (s.grid_time_factor > 0, "grid_time_factor must be > 0"),
         (s.stream_resolution >= 2, "stream_resolution must be >= 2"),
+        (0 < s.stall_window <= 1, "stall_window must be in (0, 1]"),
+        (s.stall_speed > 0, "stall_speed must be > 0"),
     ]
     for ok, msg in checks:
         if not ok:
@@ -297,14 +301,17 @@ def _lasa_settings(base: LasaSettings | None, overrides: dict[str, Any]) -> Lasa
 
 
 #: Per-method keyword settings of a full run (passed to :func:`~lyapunov_policy.training.train`).
+#: Lyapunov: the issue's target of <= 1 min per shape; one torch thread (on 2 shared cores two
+#: are much slower); the radial workspace condition on 1024 points over the spurious-attractor
+#: grid's box (the box is set per shape by :func:`_train_and_evaluate`).
 DEFAULT_METHOD_SETTINGS: dict[str, dict[str, Any]] = {
-    "lyapunov": {"time_budget": 55.0},  # the issue's target: <= 1 min per shape
+    "lyapunov": {"time_budget": 55.0, "threads": 1, "workspace_points": 1024},
     "seds": {},
 }
 #: Quick mode (tests): two shapes, tiny networks and budgets, a coarse grid.
 QUICK_SHAPES = ("Angle", "CShape")
 QUICK_METHOD_SETTINGS: dict[str, dict[str, Any]] = {
-    "lyapunov": {"epochs": 10, "hidden": (32, 32)},
+    "lyapunov": {"epochs": 10, "hidden": (32, 32), "threads": 1},
     "seds": {"components": 2, "max_iterations": 10},
 }
 QUICK_SETTINGS: dict[str, Any] = {
@@ -437,7 +444,10 @@ def evaluate_lasa_policy(
     policy(x) against the recorded velocities at every test demonstration point;
     ``spurious`` among rollouts from the ``grid_size``² :func:`~lyapunov_policy.metrics.padded_grid`
     over all 7 demonstrations, at ``grid_dt_factor`` × the mean sample step for at most
-    ``grid_time_factor`` × the longest demonstration.
+    ``grid_time_factor`` × the longest demonstration; of those, ``spurious_stalled`` have a
+    final speed (net displacement over the last ``stall_window`` of the steps / its duration)
+    of at most ``stall_speed`` × the mean demonstrated speed (they sit at a spurious
+    equilibrium), ``spurious_slow`` the rest (still moving when the time ran out).
     """
     from .metrics import (
         compare_trajectories,
@@ -495,9 +505,21 @@ def evaluate_lasa_policy(
     grid_dt = cfg.grid_dt_factor * everything.dt
     grid_steps = math.ceil(cfg.grid_time_factor * max(durations) / grid_dt)
     grid_run = rollout(
-        policy, scene, grid, dt=grid_dt, steps=grid_steps, tolerance=cfg.tolerance, record=False
+        policy, scene, grid, dt=grid_dt, steps=grid_steps, tolerance=cfg.tolerance, record=True
     )
-    spurious = spurious_attractors(grid_run.final_positions, np.zeros(2), cfg.tolerance)
+    assert grid_run.positions is not None
+    # A normalised direction field never slows down at a spurious minimum of V: the Euler
+    # rollout chatters across it. The net displacement over the last window tells a stalled
+    # run (≈ 0) from a slow one still on its way.
+    window = max(1, min(grid_steps, math.ceil(cfg.stall_window * grid_steps)))
+    moved = grid_run.positions[:, -1] - grid_run.positions[:, -1 - window]  # (B, 2) mm
+    final_speed = moved / (window * grid_dt)  # (B, 2) mm/s, mean velocity over the window
+    speeds = np.linalg.norm(everything.velocities, axis=1)
+    stall_speed = cfg.stall_speed * float(np.mean(speeds[speeds > 0]))  # mm/s
+    spurious = spurious_attractors(
+        grid_run.final_positions, np.zeros(2), cfg.tolerance, final_speed, stall_speed
+    )
+    assert spurious.stalled is not None
     arrival = grid_run.reached_time
     metrics: dict[str, Any] = {
         "dtw": _mean(d["dtw"] for d in per_demo),
@@ -507,6 +529,10 @@ def evaluate_lasa_policy(
         "unit_vector_mse": unit_vector_mse(predicted, test_set.velocities),
         "spurious": spurious.count,
         "spurious_fraction": spurious.fraction,
+        "spurious_stalled": spurious.stalled,
+        "spurious_slow": spurious.count - spurious.stalled,
+        "stall_speed": stall_speed,
+        "stall_window_steps": window,
         "spurious_indices": spurious.indices.tolist(),
         "grid_starts": len(grid),
         "grid_max_final_distance": float(spurious.distances.max()),
@@ -547,14 +573,27 @@ def _train_and_evaluate(
     seed: int,
 ) -> LasaEvaluation:
     """Train ``method`` on one shape, retime it with the fitted speed, evaluate it."""
+    from threadpoolctl import threadpool_limits
+
+    from .metrics import padded_box
     from .training import train
 
     train_set = load_lasa(name, train_numbers, subsample=cfg.train_subsample)
+    settings = dict(method_settings)
+    if (
+        method == "lyapunov"
+        and settings.get("workspace_points")
+        and "workspace_box" not in settings
+    ):
+        # The workspace condition covers the spurious-attractor grid's box (all 7 demos).
+        lo, hi = padded_box(load_lasa(name).positions, cfg.grid_pad)
+        settings["workspace_box"] = (tuple(lo.tolist()), tuple(hi.tolist()))
     t0 = time.perf_counter()
-    result = train(train_set, method=method, seed=seed, progress=False, **method_settings)
+    result = train(train_set, method=method, seed=seed, progress=False, **settings)
     train_time = time.perf_counter() - t0
     speed = fit_speed_profile(train_set)
-    ev = evaluate_lasa_policy(RetimedPolicy(result.policy, speed), name, test_numbers, cfg)
+    with threadpool_limits(limits=1):  # the rollouts: one BLAS thread (2 shared cores)
+        ev = evaluate_lasa_policy(RetimedPolicy(result.policy, speed), name, test_numbers, cfg)
     ev.metrics.update(
         train_time=train_time,
         status=result.status,
@@ -611,6 +650,8 @@ def _summary(rows: dict[str, dict[str, Any]], wall_time: float) -> dict[str, Any
     out.update(
         shapes=len(rows),
         spurious_total=int(sum(r["spurious"] for r in rows.values())),
+        spurious_stalled_total=int(sum(r.get("spurious_stalled") or 0 for r in rows.values())),
+        spurious_slow_total=int(sum(r.get("spurious_slow") or 0 for r in rows.values())),
         shapes_with_spurious=[s for s, r in rows.items() if r["spurious"] > 0],
         train_time_total=float(sum(r["train_time"] for r in rows.values())),
         train_time_mean=_mean(r["train_time"] for r in rows.values()),
@@ -651,19 +692,25 @@ def _markdown(results: dict[str, Any]) -> str:
         "over the test demonstrations; velocity RMSE (mm/s) and unit-vector MSE at every test "
         "demonstration point; spurious = grid rollouts ending farther than "
         f"{cfg['settings']['tolerance']} mm from the target, out of "
-        f"{cfg['settings']['grid_size']}² starts; training time (s) per shape.",
+        f"{cfg['settings']['grid_size']}² starts (the headline count), split into stalled = "
+        "those whose final speed (net displacement over the last "
+        f"{cfg['settings']['stall_window']:g} of the steps divided by its duration) is at most "
+        f"{cfg['settings']['stall_speed']:g} × the shape's mean demonstrated speed (they sit "
+        "at a spurious equilibrium) and slow = the rest (still moving when the time ran out); "
+        "training time (s) per shape.",
         "",
         "## Means over shapes",
         "",
-        "| method | DTW | SEA | Fréchet | v RMSE | unit MSE | spurious (total) | shapes with "
-        "spurious | train time mean / max (s) | wall time (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| method | DTW | SEA | Fréchet | v RMSE | unit MSE | spurious (total) | stalled / "
+        "slow | shapes with spurious | train time mean / max (s) | wall time (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for method, summ in results["summary"].items():
         lines.append(
             f"| {method} | {_fmt(summ['dtw'])} | {_fmt(summ['swept_area'])} | "
             f"{_fmt(summ['frechet'])} | {_fmt(summ['velocity_rmse'])} | "
             f"{_fmt(summ['unit_vector_mse'])} | {summ['spurious_total']} | "
+            f"{summ['spurious_stalled_total']} / {summ['spurious_slow_total']} | "
             f"{len(summ['shapes_with_spurious'])} | {_fmt(summ['train_time_mean'])} / "
             f"{_fmt(summ['train_time_max'])} | {_fmt(summ['wall_time'])} |"
         )
@@ -674,15 +721,16 @@ def _markdown(results: dict[str, Any]) -> str:
             "",
             f"Settings: `{json.dumps(cfg['method_settings'][method])}`.",
             "",
-            "| shape | DTW | SEA | Fréchet | v RMSE | unit MSE | spurious | train (s) | status | "
-            "v0 (mm/s) | R (mm) |",
-            "|---|---|---|---|---|---|---|---|---|---|---|",
+            "| shape | DTW | SEA | Fréchet | v RMSE | unit MSE | spurious | stalled / slow | "
+            "train (s) | status | v0 (mm/s) | R (mm) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for shape, r in rows.items():
             lines.append(
                 f"| {shape} | {_fmt(r['dtw'])} | {_fmt(r['swept_area'])} | {_fmt(r['frechet'])} "
                 f"| {_fmt(r['velocity_rmse'])} | {_fmt(r['unit_vector_mse'])} | "
-                f"{r['spurious']}/{r['grid_starts']} | {_fmt(r['train_time'])} | {r['status']} | "
+                f"{r['spurious']}/{r['grid_starts']} | {r.get('spurious_stalled')} / "
+                f"{r.get('spurious_slow')} | {_fmt(r['train_time'])} | {r['status']} | "
                 f"{_fmt(r['speed']['max_speed'])} | {_fmt(r['speed']['taper_radius'])} |"
             )
         summ = results["summary"][method]
@@ -690,6 +738,7 @@ def _markdown(results: dict[str, Any]) -> str:
             f"| **mean** | {_fmt(summ['dtw'])} | {_fmt(summ['swept_area'])} | "
             f"{_fmt(summ['frechet'])} | {_fmt(summ['velocity_rmse'])} | "
             f"{_fmt(summ['unit_vector_mse'])} | {summ['spurious_total']} (total) | "
+            f"{summ['spurious_stalled_total']} / {summ['spurious_slow_total']} | "
             f"{_fmt(summ['train_time_mean'])} | | | |"
         )
     lines.append("")

@@ -30,7 +30,9 @@ Training (:func:`fit_lyapunov`, eq. 13) minimises the direction mismatch
 Σ_n (1 + cos(∇V(x_n), v_n)) subject to V(x_n) > 0 and V(x_{n+1}) ≤ (1 − ε) V(x_n) on every
 consecutive pair of every demonstration, with the constraints handled by an augmented
 Lagrangian (one multiplier per pair and constraint, updated every epoch) — see
-:func:`fit_lyapunov` for the details.
+:func:`fit_lyapunov` for the details. Optionally (``workspace_points`` > 0) a radial condition
+on fixed points of the workspace rules out critical points of V away from the data (spurious
+attractors of the policy).
 
 Inference runs in hand-written NumPy (:class:`NumpyLyapunov`): a forward and an input-gradient
 pass in float64 with preallocated buffers for a single state (a 1 kHz control loop), and a
@@ -113,12 +115,29 @@ class LyapunovSettings:
     taper_radius: float | None = None  # m; None: 5% of the scene / demonstration extent
     dtype: str = "float32"  # training precision ("float32" or "float64")
     threads: int | None = None  # torch CPU threads while training; None: torch's current setting
+    workspace_points: int = 0  # radial condition on this many fixed workspace points; 0: off
+    workspace_box: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # (lower, upper) m
+    workspace_pad: float = 0.1  # no workspace_box: the data's box grown by this × its extent
+    workspace_delta: float = 0.05  # training asks cos(∇V, x − x_g) ≥ δ there (checked: > 0)
 
 
 def _settings_with(base: LyapunovSettings | None, overrides: dict[str, Any]) -> LyapunovSettings:
     s = build_settings(LyapunovSettings, base, **overrides)
     if s.hidden is not None:
         object.__setattr__(s, "hidden", tuple(int(h) for h in s.hidden))
+    if s.workspace_box is not None:
+        try:
+            lo, hi = (tuple(float(v) for v in corner) for corner in s.workspace_box)
+        except (TypeError, ValueError):
+            raise TrainingError(
+                f"LyapunovSettings: workspace_box must be (lower, upper) corners, got "
+                f"{s.workspace_box!r}"
+            ) from None
+        if not (len(lo) == len(hi) > 0 and all(math.isfinite(v) for v in (*lo, *hi))):
+            raise TrainingError(f"LyapunovSettings: bad workspace_box {s.workspace_box!r}")
+        if not all(a < b for a, b in zip(lo, hi, strict=True)):
+            raise TrainingError(f"LyapunovSettings: workspace_box needs lower < upper: {lo}, {hi}")
+        object.__setattr__(s, "workspace_box", (lo, hi))
     checks = [
         (s.epochs >= 0, f"epochs must be >= 0, got {s.epochs}"),
         (s.time_budget is None or s.time_budget > 0, "time_budget must be > 0 s or None"),
@@ -138,6 +157,9 @@ def _settings_with(base: LyapunovSettings | None, overrides: dict[str, Any]) -> 
         (s.dtype in ("float32", "float64"), f"dtype must be float32 or float64, got {s.dtype!r}"),
         (s.hidden is None or (len(s.hidden) > 0 and min(s.hidden) > 0), "bad hidden widths"),
         (s.threads is None or s.threads >= 1, "threads must be >= 1 or None"),
+        (s.workspace_points >= 0, f"workspace_points must be >= 0, got {s.workspace_points}"),
+        (math.isfinite(s.workspace_pad) and s.workspace_pad >= 0, "workspace_pad must be >= 0"),
+        (0 <= s.workspace_delta < 1, f"workspace_delta must be in [0, 1): {s.workspace_delta}"),
     ]
     for ok, msg in checks:
         if not ok:
@@ -527,6 +549,8 @@ class TrainingState:
     adam_step: int  # Adam's step count
     fingerprint: str  # sha256 of the training data
     elapsed: float = 0.0  # s of training wall time so far (all calls)
+    # (N,) multipliers of the workspace condition (empty when it is off)
+    lambda_workspace: FloatArray = field(default_factory=lambda: np.zeros(0))
 
 
 class LyapunovPolicy(Policy):
@@ -624,6 +648,8 @@ class LyapunovPolicy(Policy):
         if ts is not None:
             tensors["train.lambda_positivity"] = ts.lambda_positivity
             tensors["train.lambda_decrease"] = ts.lambda_decrease
+            if ts.lambda_workspace.size:
+                tensors["train.lambda_workspace"] = ts.lambda_workspace
             tensors.update({f"train.net.{k}": v for k, v in ts.weights.items()})
             tensors.update({f"train.adam.{k}": v for k, v in ts.adam.items()})
             config["training"] = {
@@ -663,6 +689,9 @@ class LyapunovPolicy(Policy):
                     adam_step=int(tcfg["adam_step"]),
                     fingerprint=str(tcfg["fingerprint"]),
                     elapsed=float(tcfg.get("elapsed", 0.0)),
+                    lambda_workspace=np.asarray(
+                        tensors.get("train.lambda_workspace", np.zeros(0)), dtype=np.float64
+                    ),
                 )
         except TrainingError as exc:
             raise ModelFileError(f"the lyapunov model config is invalid: {exc}") from None
@@ -817,6 +846,41 @@ def _default_speed(
     )
 
 
+def workspace_points(demos: Demonstrations, settings: LyapunovSettings) -> FloatArray:
+    """The fixed points (N, d) in m where training enforces the workspace condition.
+
+    N = ``settings.workspace_points`` points of a scrambled Sobol sequence (seed 0, so the same
+    settings and data always give the same points) over ``settings.workspace_box`` or, when
+    that is None, the box of the demonstrations and the goal grown by ``workspace_pad`` × its
+    largest extent on every side; points within 1e-9 × s of the goal are dropped (the
+    condition is void there). N = 0 gives a (0, d) array.
+    """
+    from scipy.stats import qmc
+
+    d = demos.dimension
+    n = int(settings.workspace_points)
+    if n == 0:
+        return np.zeros((0, d))
+    if settings.workspace_box is not None:
+        lo = np.asarray(settings.workspace_box[0], dtype=np.float64)
+        hi = np.asarray(settings.workspace_box[1], dtype=np.float64)
+        if lo.shape != (d,) or hi.shape != (d,):
+            raise TrainingError(
+                f"workspace_box has {lo.size}-D corners but the demonstrations are {d}D"
+            )
+    else:
+        lo = np.minimum(demos.positions.min(axis=0), demos.goal)
+        hi = np.maximum(demos.positions.max(axis=0), demos.goal)
+        pad = settings.workspace_pad * max(float(np.max(hi - lo)), _TINY)
+        lo, hi = lo - pad, hi + pad
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # Sobol balance warning for N not a power of 2
+        unit = qmc.Sobol(d, scramble=True, seed=0).random(n)  # (N, d) in [0, 1)
+    x = lo + unit * (hi - lo)
+    scale = max(float(np.max(hi - lo)), _TINY)
+    return x[np.linalg.norm(x - demos.goal, axis=1) > _GOAL_RADIUS * scale]
+
+
 def _resolve_device(device: str | torch.device) -> torch.device:
     try:
         dev = torch.device(device)
@@ -877,6 +941,7 @@ class _Trainer:
         dev: torch.device,
         dtype: torch.dtype,
         batch_size: int,
+        u_workspace: FloatArray | None = None,
     ) -> None:
         self.net, self.data, self.s, self.dev, self.dtype = net, data, s, dev, dtype
         self.batch_size = batch_size
@@ -894,6 +959,10 @@ class _Trainer:
         self.m_dec = torch.as_tensor(data.decrease_mask, device=dev)
         self.radius = torch.as_tensor(data.radius, dtype=dtype, device=dev)
         self.keep = 1.0 - s.epsilon - s.decrease_margin  # V(x_{n+1}) <= keep · V(x_n)
+        uw = np.zeros((0, data.u.shape[1])) if u_workspace is None else u_workspace
+        self.u_ws = torch.as_tensor(uw, dtype=dtype, device=dev)  # (N, d) workspace points
+        self.r_ws = torch.linalg.vector_norm(self.u_ws, dim=-1)  # (N,)
+        self.lam_ws = torch.zeros(len(uw), dtype=dtype, device=dev)  # λ of the radial condition
 
     # -- resuming ---------------------------------------------------------------------------------
     def restore(self, ts: TrainingState) -> None:
@@ -902,6 +971,8 @@ class _Trainer:
         self.lam_pos = torch.as_tensor(ts.lambda_positivity, dtype=self.dtype).to(self.dev)
         self.lam_dec = torch.as_tensor(ts.lambda_decrease, dtype=self.dtype).to(self.dev)
         self.mu, self.last_violation = ts.mu, ts.last_violation
+        if ts.lambda_workspace.size == self.lam_ws.numel():
+            self.lam_ws = torch.as_tensor(ts.lambda_workspace, dtype=self.dtype).to(self.dev)
         if not ts.adam:
             return
         params = list(self.net.parameters())
@@ -941,6 +1012,7 @@ class _Trainer:
             adam_step=step,
             fingerprint=fingerprint,
             elapsed=elapsed,
+            lambda_workspace=self.lam_ws.cpu().to(torch.float64).numpy(),
         )
 
     # -- one epoch --------------------------------------------------------------------------------
@@ -965,16 +1037,34 @@ class _Trainer:
         penalty = (psi_pos.sum() + psi_dec.sum()) / (2.0 * mu * pairs.numel())
         return objective + penalty, objective, n_dir
 
+    def _workspace_gap(self, grad: torch.Tensor) -> torch.Tensor:
+        """g_w = δ − cos(∇_uV, u) (N,) at the workspace points from ∂V/∂u (N, d)."""
+        radial = (grad * self.u_ws).sum(-1)
+        norm = torch.linalg.vector_norm(grad, dim=-1) * self.r_ws
+        return self.s.workspace_delta - radial / norm.clamp_min(1e-12)
+
+    def _workspace_penalty(self) -> torch.Tensor:
+        """The augmented-Lagrangian term of the workspace condition, all points at once."""
+        _, grad = self.net.value_and_gradient_normalised(self.u_ws)  # (N, d)
+        g = self._workspace_gap(grad)
+        psi = torch.relu(self.lam_ws + self.mu * g) ** 2 - self.lam_ws**2
+        return psi.sum() / (2.0 * self.mu * self.lam_ws.numel())
+
     def run_epoch(self, rng: np.random.Generator, epoch: int) -> tuple[float, float]:
         """One pass of Adam over the mini-batches: (mean loss, mean objective)."""
         self.net.train()
         loss_sum = obj_sum = 0.0
         n_loss = n_obj = 0
-        for rows_np, local_np, pairs_np in _batches(self.data, self.batch_size, rng):
+        batches = _batches(self.data, self.batch_size, rng)
+        for k, (rows_np, local_np, pairs_np) in enumerate(batches):
             rows = torch.as_tensor(rows_np, device=self.dev)
             local = torch.as_tensor(local_np, device=self.dev)
             pairs = torch.as_tensor(pairs_np, device=self.dev)
             loss, objective, n_dir = self._batch_loss(rows, local, pairs)
+            if k == 0 and self.lam_ws.numel():
+                # The workspace term joins the epoch's first mini-batch, full batch: one
+                # extra network pass per epoch however many mini-batches there are.
+                loss = loss + self._workspace_penalty()
             value = float(loss.detach())
             if not math.isfinite(value):
                 raise TrainingError(
@@ -990,11 +1080,12 @@ class _Trainer:
             n_obj += n_dir
         return loss_sum / max(n_loss, 1), obj_sum / max(n_obj, 1)
 
-    def check_and_update(self) -> tuple[int, int, float]:
+    def check_and_update(self) -> tuple[int, int, int, float]:
         """Evaluate every constraint on the full set, then update λ and μ.
 
-        Returns the checked violation counts (V(x_n) <= 0; V(x_{n+1}) > (1 − ε) V(x_n)) and
-        the largest violation of the training constraints (with margins).
+        Returns the checked violation counts (V(x_n) <= 0; V(x_{n+1}) > (1 − ε) V(x_n);
+        ∇V·(x − x_g) <= 0 at the workspace points) and the largest violation of the training
+        constraints (with margins).
         """
         s = self.s
         self.net.eval()
@@ -1011,11 +1102,18 @@ class _Trainer:
             # The inequality augmented-Lagrangian update.
             self.lam_pos = torch.clamp(self.lam_pos + self.mu * g_pos, min=0.0)
             self.lam_dec = torch.clamp(self.lam_dec + self.mu * g_dec, min=0.0)
-        violation = max(float(g_pos.max()), float(g_dec.max()), 0.0)
+            n_ws, g_ws_max = 0, 0.0
+            if self.lam_ws.numel():
+                _, grad = self.net.value_and_gradient_normalised(self.u_ws)
+                g_ws = self._workspace_gap(grad)
+                n_ws = int((g_ws >= self.s.workspace_delta).sum())  # cos <= 0
+                g_ws_max = float(g_ws.max())
+                self.lam_ws = torch.clamp(self.lam_ws + self.mu * g_ws, min=0.0)
+        violation = max(float(g_pos.max()), float(g_dec.max()), g_ws_max, 0.0)
         if violation > s.violation_shrink * self.last_violation:
             self.mu = min(s.mu_max, self.mu * s.mu_growth)
         self.last_violation = violation
-        return n_pos, n_dec, violation
+        return n_pos, n_dec, n_ws, violation
 
 
 def _phi_value(net: LyapunovNet, u: torch.Tensor) -> torch.Tensor:
@@ -1078,6 +1176,28 @@ def fit_lyapunov(
     λ ← max(0, λ + μ g); μ ← min(μ_max, growth·μ) when the largest violation did not shrink
     below ``violation_shrink`` × its value at the previous update.
 
+    Workspace condition (optional, off by default: ``workspace_points`` = 0). Eq. 13 constrains
+    V only at the demonstrations; away from them φ can create critical points and local minima
+    of V, where −∇V/‖∇V‖ chatters in place (spurious attractors). With ``workspace_points``
+    = N > 0, N fixed points x_j (:func:`workspace_points`: scrambled Sobol, seed 0, over
+    ``workspace_box`` or the data's box grown by ``workspace_pad``) each carry the radial
+    condition
+
+        g_j = δ − cos(∇V(x_j), x_j − x_g) ≤ 0,   i.e.  ∇V·(x − x_g) ≥ δ ‖x − x_g‖ ‖∇V‖,
+
+    with δ = ``workspace_delta`` in training (checked and counted: ∇V·(x_j − x_g) > 0, in
+    ``violations["workspace"]``, and part of the feasibility test of the status), through the
+    same augmented Lagrangian (one multiplier per point, the same μ), as one full-batch term
+    added to the first mini-batch of each epoch. Where it holds, −∇V has a component towards
+    the goal, so ∇V ≠ 0: the gradient flow has no critical point there but the goal, and V
+    increases along every ray from the goal, so every sublevel set is star-shaped about it
+    (where the condition holds everywhere). It only fixes the sign of the radial part of
+    ∇V, not its size: demonstrations that move away from the goal stay compatible as long
+    as they move tangentially enough (the angle between −∇V and x_g − x stays below 90°).
+    It is enforced on the points only, not between them nor outside the box; the condition
+    is about the continuous flow, and an Euler rollout with steps much longer than δ·‖x − x_g‖
+    can still circle.
+
     Stopping: ``"converged"`` once the checked constraints hold on every pair and the epoch
     objective has not improved by more than ``tol`` for ``patience`` epochs; otherwise at the
     budget (``epochs``, ``time_budget``). The returned policy is the feasible epoch with the
@@ -1132,7 +1252,11 @@ def fit_lyapunov(
         net = LyapunovNet(demos.goal, scale, hidden, dtype=dtype)
     info: dict[str, Any] = dict(data.counts)
     info.update(seed=seed, device=str(dev), scale=scale, batch_size=batch_size)
-    trainer = _Trainer(net.to(dev), data, s, dev, dtype, batch_size)
+    x_ws = workspace_points(demos, s)  # (N, d) m
+    if len(x_ws):
+        info["workspace_points"] = len(x_ws)
+    u_ws = (x_ws - demos.goal) / scale
+    trainer = _Trainer(net.to(dev), data, s, dev, dtype, batch_size, u_ws)
     epoch0, elapsed0 = 0, 0.0
     if resumed is not None:
         ts = resumed.training_state
@@ -1165,29 +1289,30 @@ def fit_lyapunov(
     try:
         for _ in range(s.epochs):
             loss, objective = trainer.run_epoch(np.random.default_rng([seed, epoch]), epoch)
-            n_pos, n_dec, violation = trainer.check_and_update()
+            n_pos, n_dec, n_ws, violation = trainer.check_and_update()
             epoch += 1
             elapsed = time.perf_counter() - t_start
-            history.append(
-                {
-                    "epoch": float(epoch),
-                    "loss": loss,
-                    "objective": objective,
-                    "violations_positivity": float(n_pos),
-                    "violations_decrease": float(n_dec),
-                    "max_violation": violation,
-                    "mu": float(trainer.mu),
-                    "time": elapsed,
-                }
-            )
+            row = {
+                "epoch": float(epoch),
+                "loss": loss,
+                "objective": objective,
+                "violations_positivity": float(n_pos),
+                "violations_decrease": float(n_dec),
+                "max_violation": violation,
+                "mu": float(trainer.mu),
+                "time": elapsed,
+            }
+            if len(x_ws):
+                row["violations_workspace"] = float(n_ws)
+            history.append(row)
             bar.update(1)
             bar.set_postfix(
                 loss=f"{loss:.4f}",
                 obj=f"{objective:.4f}",
-                viol=f"{n_pos}+{n_dec}",
+                viol=f"{n_pos}+{n_dec}+{n_ws}" if len(x_ws) else f"{n_pos}+{n_dec}",
                 mu=f"{trainer.mu:.3g}",
             )
-            if n_pos == 0 and n_dec == 0:
+            if n_pos == 0 and n_dec == 0 and n_ws == 0:
                 if "first_feasible_epoch" not in info:
                     info.update(first_feasible_epoch=epoch, time_to_feasible=elapsed)
                 if best is None or objective < best["objective"]:
@@ -1212,7 +1337,7 @@ def fit_lyapunov(
     out_net.load_arrays(best["weights"] if best is not None else training_state.weights)
     policy = LyapunovPolicy(out_net, speed, s, training_state)
     violations = count_violations(policy, demos, s.epsilon)
-    if violations["positivity"] or violations["decrease"]:
+    if violations["positivity"] or violations["decrease"] or violations.get("workspace", 0):
         status = "violated"
     else:
         status = "converged" if stop_reason == "converged" else "budget"
@@ -1230,8 +1355,14 @@ def fit_lyapunov(
     if status == "violated":
         msg = (
             f"Lyapunov training ended ({stop_reason}) with {violations['positivity']} positivity "
-            f"and {violations['decrease']} decrease violations on {n_pairs} training pairs: the "
-            "learned V is NOT a valid Lyapunov function of the data (raise epochs/time_budget)"
+            f"and {violations['decrease']} decrease violations on {n_pairs} training pairs"
+            + (
+                f" and {violations['workspace']} workspace violations on {len(x_ws)} points"
+                if len(x_ws)
+                else ""
+            )
+            + ": the learned V is NOT a valid Lyapunov function of the data (raise "
+            "epochs/time_budget)"
         )
         print(f"lyapunov-policy: WARNING: {msg}", file=sys.stderr)
         warnings.warn(msg, RuntimeWarning, stacklevel=2)
@@ -1245,13 +1376,23 @@ def count_violations(
 
     Returns ``{"positivity": #(V(x_n) <= 0), "decrease": #(V(x_{n+1}) > (1 − ε) V(x_n)),
     "pairs": P}``, over the pairs that carry each constraint (see :func:`_prepare_pairs`).
+    When the policy's settings enable the workspace condition, also ``"workspace":
+    #(∇V(x)·(x − x_g) <= 0)`` over the N points of :func:`workspace_points` and
+    ``"workspace_points": N``.
     """
     eps = policy.settings.epsilon if epsilon is None else epsilon
     data = _prepare_pairs(demos, policy.goal, policy.scale)
     v, _ = policy.kernel.batch(demos.positions, gradient=False)
     vn, vn1 = v[data.pair_row], v[data.pair_row + 1]
-    return {
+    out = {
         "positivity": int(np.sum(data.positivity_mask & (vn <= 0))),
         "decrease": int(np.sum(data.decrease_mask & (vn1 > (1.0 - eps) * vn))),
         "pairs": int(data.pair_row.size),
     }
+    x_ws = workspace_points(demos, _settings_with(policy.settings, {}))
+    if len(x_ws):
+        _, grad = policy.kernel.batch(x_ws)
+        assert grad is not None
+        radial = np.sum(grad * (x_ws - policy.goal), axis=1)  # (N,)
+        out.update(workspace=int(np.sum(radial <= 0)), workspace_points=len(x_ws))
+    return out

@@ -208,6 +208,8 @@ def test_evaluation_counts_a_planted_spurious_attractor():
     assert 0 < expected.size < 64
     m = ev.metrics
     assert m["spurious"] == expected.size and m["spurious_indices"] == expected.tolist()
+    # They sit at p (velocity 0 there): stalled, not slow.
+    assert m["spurious_stalled"] == expected.size and m["spurious_slow"] == 0
     assert m["grid_max_final_distance"] == pytest.approx(np.linalg.norm(p), rel=0.05)
     np.testing.assert_allclose(ev.drawing["spurious_ends"], np.tile(p, (expected.size, 1)), atol=2)
     assert [d["demo"] for d in m["per_demo"]] == [6] and m["dtw"] > 0
@@ -252,14 +254,19 @@ def test_quick_run_writes_parseable_outputs(quick_run):
                 assert row[key] > 0 and np.isfinite(row[key])
             assert 0 <= row["unit_vector_mse"] <= 4
             assert row["grid_starts"] == 36 and 0 <= row["spurious"] <= 36
+            assert row["spurious_stalled"] + row["spurious_slow"] == row["spurious"]
             assert row["train_time"] > 0 and row["status"] in ("converged", "budget", "violated")
             assert row["speed"]["max_speed"] > 0
         summ = data["summary"][method]
         assert summ["dtw"] == pytest.approx(np.mean([r["dtw"] for r in rows.values()]))
         assert summ["spurious_total"] == sum(r["spurious"] for r in rows.values())
+        assert (
+            summ["spurious_stalled_total"] + summ["spurious_slow_total"] == summ["spurious_total"]
+        )
     md = (out / "lasa.md").read_text()
     assert "## lyapunov" in md and "## seds" in md and "| Angle |" in md and "**mean**" in md
     assert "fitted" in md  # the speed variant is reported
+    assert "stalled / slow" in md and "still moving when the time ran out" in md
     for method in ("lyapunov", "seds"):
         png = (out / f"lasa_{method}.png").read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000

@@ -7,16 +7,7 @@ import argparse
 import json
 
 from ..cli import Subparsers
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
-    return value
+from ._types import non_negative_int as _non_negative_int
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:

@@ -8,31 +8,11 @@ import json
 from pathlib import Path
 from typing import Any
 
+from ._types import non_negative_int as _non_negative_int
+from ._types import positive as _positive
+
 #: Exit code of ``falsify`` when counterexamples were found (the report is still written).
 EXIT_FOUND = 1
-
-
-def _positive(kind: type) -> Any:
-    def parse(text: str) -> Any:
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"expected a positive number, got {value}")
-        return value
-
-    return parse
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
-    return value
 
 
 def _load(model: str, scene_name: str) -> tuple[Any, Any]:

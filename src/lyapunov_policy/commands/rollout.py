@@ -6,6 +6,7 @@ import argparse
 from typing import Any
 
 from ..errors import ModelFileError
+from ._types import positive as _positive
 
 
 def register(sub: Any) -> None:
@@ -54,19 +55,6 @@ def register(sub: Any) -> None:
     )
     q.add_argument("-o", "--output", required=True, help="image file to write (.png)")
     q.set_defaults(func=_cmd_plot_field)
-
-
-def _positive(kind: type) -> Any:
-    def parse(text: str) -> Any:
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-        return value
-
-    return parse
 
 
 def _common(p: argparse.ArgumentParser) -> None:

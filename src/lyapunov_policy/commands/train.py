@@ -6,28 +6,11 @@ import argparse
 import sys
 from typing import Any
 
+from ._types import positive_float as _positive_float
+from ._types import positive_int as _positive_int
+
 #: Exit code when training ended with violated Lyapunov constraints (the model is still saved).
 EXIT_VIOLATED = 1
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {value}")
-    return value
 
 
 def _cmd_train(args: argparse.Namespace) -> int:

@@ -301,12 +301,14 @@ def _lasa_settings(base: LasaSettings | None, overrides: dict[str, Any]) -> Lasa
 
 
 #: Per-method keyword settings of a full run (passed to :func:`~lyapunov_policy.training.train`).
-#: Lyapunov: the issue's target of <= 1 min per shape; one torch thread (on 2 shared cores two
-#: are much slower); the radial workspace condition on 256 points over the spurious-attractor
-#: grid's box (the box is set per shape by :func:`_train_and_evaluate`; 1024 points removed the
-#: same spurious attractors but made epochs ~3× slower, so the time budget cut the training).
+#: Lyapunov: the issue's target of <= 1 min per shape and one torch thread (on 2 shared cores two
+#: are much slower). The radial workspace condition (``workspace_points``, set over the
+#: spurious-attractor grid's box by :func:`_train_and_evaluate`) is available through
+#: ``method_settings`` but off by default: on the full benchmark it removed spurious attractors
+#: on some shapes but not all, and it made most loop-shaped demonstrations infeasible within the
+#: time budget (BENCHMARKS.md, LASA).
 DEFAULT_METHOD_SETTINGS: dict[str, dict[str, Any]] = {
-    "lyapunov": {"time_budget": 55.0, "threads": 1, "workspace_points": 256},
+    "lyapunov": {"time_budget": 55.0, "threads": 1},
     "seds": {},
 }
 #: Quick mode (tests): two shapes, tiny networks and budgets, a coarse grid.

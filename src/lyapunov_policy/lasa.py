@@ -304,9 +304,9 @@ def _lasa_settings(base: LasaSettings | None, overrides: dict[str, Any]) -> Lasa
 #: Lyapunov: the issue's target of <= 1 min per shape and one torch thread (on 2 shared cores two
 #: are much slower). The radial workspace condition (``workspace_points``, set over the
 #: spurious-attractor grid's box by :func:`_train_and_evaluate`) is available through
-#: ``method_settings`` but off by default: on the full benchmark it removed spurious attractors
-#: on some shapes but not all, and it made most loop-shaped demonstrations infeasible within the
-#: time budget (BENCHMARKS.md, LASA).
+#: ``method_settings`` but off by default: it removed many, not all, spurious attractors, and it
+#: made most trainings end with violated demonstration constraints within the time budget
+#: (BENCHMARKS.md, LASA).
 DEFAULT_METHOD_SETTINGS: dict[str, dict[str, Any]] = {
     "lyapunov": {"time_budget": 55.0, "threads": 1},
     "seds": {},

@@ -155,3 +155,14 @@ def test_same_seed_is_deterministic(kind):
     a, b = make(kind, seed=3), make(kind, seed=3)
     np.testing.assert_array_equal(a(POINTS), b(POINTS))
     np.testing.assert_array_equal(a.value(POINTS), b.value(POINTS))
+
+
+def test_fused_velocity_and_value_matches_the_separate_calls(policy):
+    fused = getattr(policy, "velocity_and_value", None)
+    if fused is None:
+        assert policy.kind in ("attractor", "seds")  # the optional method is absent there
+        return
+    for x in (POINTS, POINTS[:1]):
+        v, val = fused(x)
+        np.testing.assert_allclose(v, policy(x), atol=1e-12)
+        np.testing.assert_allclose(val, policy.value(x), atol=1e-12)

@@ -625,6 +625,16 @@ class LyapunovPolicy(Policy):
             direction = self.direction(x)
         return self.speed.apply(direction, x, self.goal)
 
+    def velocity_and_value(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Velocities (B, d) and V (B,) at positions x (B, d) from one network pass (the
+        gradient pass yields V too); rollouts and the modulation use it."""
+        if x.shape[0] == 1:
+            d, v = self.query(x[0])
+            return self.speed.apply(d[None, :], x, self.goal), np.array([v])
+        value, g = self.kernel.batch(x, True)
+        assert g is not None
+        return self.speed.apply(_unit(g), x, self.goal), value
+
     def _value(self, x: FloatArray) -> FloatArray:
         if x.shape[0] == 1:
             return np.array([self.kernel.single_value(x[0])])

@@ -23,32 +23,9 @@ from lyapunov_policy.cli import main as cli_main
 from lyapunov_policy.lyapunov import LyapunovNet, LyapunovPolicy
 from lyapunov_policy.modulation import ModulatedPolicy
 from lyapunov_policy.policy import AttractorPolicy, SpeedProfile
+from scenes import block_scene
 
-SCENE = """
-name = "block"
-dimension = 2
-goal = [0.9, 0.5]
-lower = [0.0, 0.0]
-upper = [1.0, 1.0]
-velocity_limit = 0.5
-safety_distance = 0.02
-
-[robot]
-vertices = [[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]]
-
-[[obstacles]]
-name = "block"
-box = { center = [0.5, 0.75], size = [0.2, 0.2] }
-
-[demonstrations]
-grid_step = 0.1
-via_points = 20
-
-[evaluation]
-dt = 0.01
-steps = 400
-tolerance = 0.02
-"""
+SCENE = block_scene()
 
 
 @pytest.fixture(scope="module")

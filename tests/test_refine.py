@@ -14,32 +14,9 @@ from lyapunov_policy.collect import collect
 from lyapunov_policy.lyapunov import LyapunovNet, LyapunovPolicy
 from lyapunov_policy.policy import SpeedProfile
 from lyapunov_policy.refine import RefineError, cluster_starts, refine
+from scenes import block_scene
 
-BLOCK = """
-name = "block"
-dimension = 2
-goal = [0.9, 0.5]
-lower = [0.0, 0.0]
-upper = [1.0, 1.0]
-velocity_limit = 0.5
-safety_distance = 0.02
-
-[robot]
-vertices = [[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]]
-
-[[obstacles]]
-name = "block"
-box = { center = [0.5, 0.75], size = [0.2, 0.2] }
-
-[demonstrations]
-grid_step = 0.1
-via_points = 15
-
-[evaluation]
-dt = 0.01
-steps = 300
-tolerance = 0.02
-"""
+BLOCK = block_scene(via_points=15, steps=300)
 
 FALSIFY = {
     "grid_step": 0.1,

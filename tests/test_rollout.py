@@ -10,10 +10,18 @@ import pytest
 
 from lyapunov_policy.cli import main
 from lyapunov_policy.errors import DatasetError
-from lyapunov_policy.modulation import avoid
+from lyapunov_policy.modulation import PAPER, avoid
 from lyapunov_policy.policy import AttractorPolicy, Policy, SpeedProfile
-from lyapunov_policy.rollout import Rollouts, load_rollouts, rollout
+from lyapunov_policy.rollout import (
+    Rollouts,
+    dense_check,
+    dense_free_starts,
+    dense_grid_step,
+    load_rollouts,
+    rollout,
+)
 from lyapunov_policy.scene import Scene, load_scene, parse_scene
+from scenes import block_scene
 
 EMPTY = """
 name = "empty"
@@ -145,6 +153,46 @@ def test_batched_equals_one_by_one_and_record_false_agrees() -> None:
         assert np.allclose(one.positions[0], batched.positions[i], atol=1e-13)
         assert one.reached_step[0] == batched.reached_step[i]
         assert np.allclose(one.min_distance[0], batched.min_distance[i], atol=1e-13)
+
+
+def test_dense_free_starts_are_a_regular_free_grid_of_at_least_n_min() -> None:
+    scene = load_scene("hallway")
+    default = len(scene.dense_starts())  # 558 at the scene's dense step
+    step = dense_grid_step(scene, 2000)
+    starts = dense_free_starts(scene, 2000)
+    assert default < 2000 <= len(starts) < 2000 * 1.2  # not much more than asked
+    assert step < scene.demonstrations.grid_step / 3
+    assert np.array_equal(starts, scene.valid_starts(step))
+    assert np.all(scene.is_free(starts))
+    assert np.all(np.linalg.norm(starts - scene.goal, axis=1) > scene.evaluation.tolerance)
+    k = (starts - scene.lower) / step  # on the grid lower + k·step
+    assert np.allclose(k, np.round(k), atol=1e-6)
+    assert np.array_equal(dense_free_starts(scene, 2000), starts)  # deterministic
+    assert len(dense_free_starts(scene, 100)) == default  # already dense enough
+    with pytest.raises(ValueError, match="n_min"):
+        dense_grid_step(scene, 0)
+
+
+def test_dense_check_counts_and_the_stuck_free_default() -> None:
+    """The straight-line attractor round one block with the goal straight behind it: the
+    paper's modulation leaves the runs that meet the block's face head-on stuck there; the
+    default (stuck-free) modulation brings every run to the goal without a collision."""
+    text = block_scene().replace("goal = [0.9, 0.5]", "goal = [0.5, 0.45]")
+    scene = parse_scene(text, where="test:block-behind")
+    inner = attractor(scene)
+    paper = dense_check(inner, scene, n_min=600, modulation=PAPER)
+    assert paper.runs >= 600 and paper.stuck > 0 and not paper.passed
+    assert paper.reached + paper.stuck == paper.runs
+    free = dense_check(inner, scene, n_min=600)
+    assert free.runs == paper.runs and free.step == paper.step
+    assert free.passed and free.reached == free.runs
+    assert free.collided == free.stuck == free.left_limits == free.diverged == 0
+    assert free.closest >= 0 and free.wall_time > 0 and free.median_time > 0
+    d = free.as_dict()
+    assert d["runs"] == free.runs and d["passed"] is True
+    assert d["modulation"]["escape"] is True and d["modulation"]["basis"] == "reference"
+    with pytest.raises(ValueError, match="already modulated"):
+        dense_check(avoid(inner, scene), scene, n_min=10, modulation={"margin": 0.01})
 
 
 def test_save_load_round_trip(tmp_path) -> None:

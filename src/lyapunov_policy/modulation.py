@@ -7,28 +7,35 @@ The modulated velocity is ẋ = M(x) π(x) with, for one obstacle,
     Γ = ‖A_ref − B_ref‖ / (‖A_ref − B_ref‖ − sd(A, B))                        (eq. 15)
 
 where A is the robot (reference: its frame origin, i.e. the position x), B the obstacle
-(reference: the centroid of its vertices, :attr:`ConvexHull.world_reference`), sd their signed
-distance and r the unit normal between the closest points, from the obstacle to the robot. E is
-orthonormal (r and any orthonormal tangent basis), so E⁻¹ = Eᵀ and
-
-    M = λ_e I + (λ_r − λ_e) r rᵀ,
-
-which needs no tangent basis at all, in 2D and 3D alike (no basis that could flip). With
-ρ = ‖A_ref − B_ref‖ this is 1/Γ = 1 − sd/ρ, so λ_r = sd/ρ: the normal speed falls linearly
-to 0 at contact and changes sign inside (penetration pushes the robot out). Two options keep
-that property (n·M u = λ_r n·u) and are off by default: ``basis="reference"`` takes r from the
-obstacle's reference point, r = (x − B_ref)/ρ, with E's other columns still tangent to the
-surface (Huber et al. 2019), which turns the stable stagnation points of flat faces into
-saddles; ``influence`` fades 1/Γ out smoothly at a given distance.
+(reference point B_ref, see :func:`reference_points`), sd their signed distance and n the unit
+normal between the closest points, from the obstacle to the robot. With r = n (the paper's
+``basis="normal"``) E is orthonormal, E⁻¹ = Eᵀ and M = λ_e I + (λ_r − λ_e) n nᵀ, which needs no
+tangent basis at all. With ρ = ‖A_ref − B_ref‖, 1/Γ = 1 − sd/ρ, so λ_r = sd/ρ: the normal speed
+falls linearly to 0 at contact and changes sign inside. ``basis="reference"`` takes
+r = (x − B_ref)/ρ with E's other columns still tangent to the surface (Huber et al. 2019):
+M = λ_e I + (λ_r − λ_e) r nᵀ/(nᵀr), still n·(M u) = λ_r n·u, but a flat face's stable
+stagnation point (π straight into it) becomes a saddle. ``influence`` fades 1/Γ out smoothly.
 
 Several obstacles (the paper leaves this open; see ``docs/modulation.md``): the per-obstacle
 matrices are multiplied in the order of decreasing distance, the nearest obstacle applied last,
-so the obstacle the robot touches always gets an exact zero normal speed; a final speed
-*guard* scales the velocity down (never turns it) where the product would approach any other
-obstacle faster than that obstacle's own modulation allows. The *tail effect* (slowing down
-while moving away from an obstacle) is removed by default as in Khansari-Zadeh & Billard
-(2012): M_j = I wherever n_j·u ≥ 0, so an outward motion is never bent, slowed or (inside an
-obstacle, where λ_r < 0) turned back in.
+so the obstacle the robot touches always gets an exact zero normal speed. The *tail effect* is
+removed as in Khansari-Zadeh & Billard (2012): M_j = I wherever n_j·u ≥ 0.
+
+The defaults are the **stuck-free variant** (issue 10; :data:`PAPER` gives the paper's form):
+
+* reference basis, with reference points shared by overlapping hulls and moved onto the
+  workspace border for obstacles standing on it (:func:`reference_points`);
+* *escape*: where a factor would leave the robot with (almost) no tangential speed — π pointing
+  straight into a face, the paper's stuck configuration — it keeps ``escape_speed`` times the
+  normal speed it removed, along π's tangential part (deterministic tie-break: the first
+  tangent vector; in 2D counter-clockwise); inside an obstacle the robot gets an outward speed
+  of at least ``escape_speed``·‖π‖ (:func:`_escape`, :func:`_leave`);
+* *step bound*: n_k·ẋ ≥ −κ (e_k − floor)/dt for every obstacle and every face of the
+  workspace box (e_k: distance above the margin), enforced on the normal components only
+  (:func:`bound_step`). The signed distance of a convex set is convex, so an Euler step of any
+  length h ≤ dt keeps e_k ≥ min(e_k(x), floor) at every point along it: no step crosses into an
+  obstacle or out of the workspace (``docs/modulation.md`` states the assumptions);
+* ``influence="auto"``: the modulation fades out over 10% of the scene's size.
 
 Distances come from an exact, vectorised point-to-polygon kernel in 2D (:class:`PlanarClearance`)
 and from :class:`~lyapunov_policy.geometry.TranslationalClearance` in 3D; both treat the robot
@@ -60,19 +67,47 @@ _RHO_EPS = 1e-12
 _MIN_ALIGNMENT = 1e-2
 #: Choices of the first basis vector of E (see :class:`ModulationSettings`).
 BASES = ("normal", "reference")
+#: ``influence="auto"``: the modulation fades out over this share of the scene's size.
+AUTO_INFLUENCE = 0.1
+#: Choices of the obstacles' reference points (see :func:`reference_points`).
+REFERENCES = ("auto", "centroid")
+#: The step bound keeps every distance at least this far above the margin, m: it absorbs the
+#: rounding of x + dt·ẋ (~1e-16 m a step), which would otherwise let a robot sliding along a
+#: face with sd → margin read sd = margin − 1e-17.
+STEP_FLOOR = 1e-9
+#: Rounding slack of the step bound's final check, relative to the speed (m/s per m/s).
+_BOUND_SLACK = 1e-12
+#: Sweeps of cyclic projection in :func:`bound_step` before its final (always feasible) scaling.
+_BOUND_SWEEPS = 3
+#: Below this share of the speed a tangential velocity has no usable direction (escape).
+_TINY = 1e-9
 
 
 @dataclass(frozen=True)
 class ModulationSettings:
-    """How :class:`ModulatedPolicy` turns π(x) into M(x) π(x)."""
+    """How :class:`ModulatedPolicy` turns π(x) into M(x) π(x).
+
+    The defaults are the stuck-free variant (``docs/modulation.md``); :data:`PAPER` holds the
+    overrides that give the paper's modulation as this library first implemented it
+    (``avoid(policy, scene, **PAPER)`` or ``ModulationSettings.paper()``).
+    """
 
     margin: float = 0.0  # m; obstacles are grown by this much: Γ = 1 (contact) at sd = margin
-    basis: str = "normal"  # E's first vector: "normal" (the paper) or "reference" (x − x_ref)
-    influence: float | None = None  # m; fade 1/Γ to 0 at sd − margin = influence (None: eq. 15)
+    basis: str = "reference"  # E's first vector: "reference" (x − x_ref) or "normal" (the paper)
+    # m; fade 1/Γ to 0 at sd − margin = influence; "auto": 10% of the scene's size; math.inf
+    # (or None): never, eq. 15 alone
+    influence: float | str | None = "auto"
     tail_effect: bool = False  # True: modulate outside even when moving away (False: M = I then)
-    guard: bool = True  # scale the speed down where the product approaches a non-nearest obstacle
+    guard: bool = False  # scale the speed down where the product approaches a non-nearest obstacle
     max_inverse_gamma: float = 100.0  # cap on 1/Γ (deep penetration, coinciding references)
     respect_velocity_limit: bool = True  # scale the result down (never up) to the scene's limit
+    escape: bool = True  # keep moving where the modulation would stop the robot (face, inside)
+    escape_speed: float = 0.25  # that tangential speed, as a share of the normal speed removed
+    limits: bool = True  # bound the step at the workspace box's faces too: runs never leave it
+    step_bound: bool = True  # bound the speed towards each obstacle: n·ẋ ≥ −κ (sd − margin)/dt
+    kappa: float = 0.5  # κ in (0, 1]: one step may close at most this share of the distance
+    dt: float | None = None  # s, the longest Euler step the bound must hold for; None: scene's
+    references: str = "auto"  # obstacles' reference points: "auto" (shared, on walls), "centroid"
 
     def __post_init__(self) -> None:
         if self.basis not in BASES:
@@ -83,14 +118,50 @@ class ModulationSettings:
             raise GeometryError(
                 f"modulation margin must be a finite number >= 0, got {self.margin}"
             )
-        if self.influence is not None and not (
-            math.isfinite(self.influence) and self.influence > 0
-        ):
-            raise GeometryError(f"influence must be a finite distance > 0, got {self.influence}")
+        if isinstance(self.influence, str):
+            if self.influence != "auto":
+                raise GeometryError(
+                    f"influence must be a distance in m, 'auto' or None, got {self.influence!r}"
+                )
+        elif self.influence is not None and not (self.influence > 0):
+            raise GeometryError(f"influence must be a distance > 0, got {self.influence}")
         if not (math.isfinite(self.max_inverse_gamma) and self.max_inverse_gamma >= 1.0):
             raise GeometryError(
                 f"max_inverse_gamma must be a finite number >= 1, got {self.max_inverse_gamma}"
             )
+        if not (math.isfinite(self.escape_speed) and self.escape_speed > 0):
+            raise GeometryError(
+                f"escape_speed must be a finite number > 0, got {self.escape_speed}"
+            )
+        if not (math.isfinite(self.kappa) and 0 < self.kappa <= 1):
+            raise GeometryError(f"kappa must be in (0, 1], got {self.kappa}")
+        if self.references not in REFERENCES:
+            raise GeometryError(
+                f"modulation references must be one of {', '.join(REFERENCES)}, "
+                f"got {self.references!r}"
+            )
+        if self.dt is not None and not (math.isfinite(self.dt) and self.dt > 0):
+            raise GeometryError(f"the step bound's dt must be a time > 0 in s, got {self.dt}")
+
+    @classmethod
+    def paper(cls, **overrides: Any) -> ModulationSettings:
+        """The paper's modulation (normal basis, no escape, no step bound, limits not
+        enforced) with this library's ordered product and guard; ``overrides`` on top."""
+        return build_settings(cls, None, **{**PAPER, **overrides})
+
+
+#: Overrides of :class:`ModulationSettings` that give the paper's modulation (eq. 15 with the
+#: normal basis) as this library implemented it before the stuck-free variant: where π points
+#: straight into a face the robot stops there, and only the guard protects farther obstacles.
+PAPER: dict[str, Any] = {
+    "basis": "normal",
+    "guard": True,
+    "escape": False,
+    "limits": False,
+    "step_bound": False,
+    "references": "centroid",
+    "influence": math.inf,
+}
 
 
 # --------------------------------------------------------------------------------------------
@@ -204,6 +275,101 @@ class PlanarClearance:
         return out
 
 
+def reference_points(scene: Scene, rule: str = "auto") -> FloatArray:
+    """(J, d) reference points of the obstacles of ``scene`` for eq. 15 and the basis, m.
+
+    ``"centroid"``: each hull's own reference (:attr:`ConvexHull.world_reference`, the centroid
+    of its vertices unless the scene gives one). ``"auto"`` moves the centroids — never a
+    reference the scene gives explicitly — as Huber, Billard & Slotine (2019) do for obstacles
+    that intersect or stand on a wall, where the radial direction of a centroid leads into
+    a dead end:
+
+    1. hulls whose C-space obstacles (:class:`~lyapunov_policy.geometry.TranslationalClearance`
+       Minkowski differences) overlap form a cluster; if the whole cluster has a common
+       interior, every hull of it takes the point deepest inside all of them (Chebyshev
+       centre, a small LP), so the union is star-shaped about one point;
+    2. a hull or cluster whose C-space obstacle reaches a face of the workspace box moves its
+       reference towards that face (onto the face, or as far as it stays inside every hull of
+       the cluster), so that "around the obstacle" means round its free end. An axis whose
+       two faces are both reached (a wall across the workspace) is left alone.
+    """
+    hulls = scene.obstacle_hulls
+    refs = np.array([h.world_reference for h in hulls], dtype=np.float64).reshape(
+        -1, scene.dimension
+    )
+    if rule == "centroid" or not hulls:
+        return refs
+    if rule not in REFERENCES:
+        raise GeometryError(f"reference rule must be one of {', '.join(REFERENCES)}, got {rule!r}")
+    clearance = scene.clearance
+    assert clearance is not None
+    polys = [(c.facet_normals, c.facet_offsets) for c in clearance.minkowski]
+    explicit = [not np.allclose(h.reference, h.vertices.mean(axis=0)) for h in hulls]
+    tol = 1e-9 * scene.scale
+    n_obs, d = len(hulls), scene.dimension
+    parent = list(range(n_obs))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    for i in range(n_obs):
+        for j in range(i + 1, n_obs):
+            depth, _ = _chebyshev([polys[i], polys[j]], d)
+            if depth > tol:
+                parent[root(j)] = root(i)
+    clusters: dict[int, list[int]] = {}
+    for i in range(n_obs):
+        clusters.setdefault(root(i), []).append(i)
+    verts = [c.vertices for c in clearance.minkowski]
+    for members in clusters.values():
+        group = [polys[i] for i in members]
+        if len(members) > 1:
+            depth, centre = _chebyshev(group, d)
+            if depth <= tol:
+                continue  # no common interior: keep each centroid
+            start = centre
+        else:
+            start = refs[members[0]]
+        target = start.copy()
+        for k in range(d):
+            low = any(verts[i][:, k].min() <= scene.lower[k] + tol for i in members)
+            high = any(verts[i][:, k].max() >= scene.upper[k] - tol for i in members)
+            if low and not high:
+                target[k] = scene.lower[k]
+            elif high and not low:
+                target[k] = scene.upper[k]
+        step = target - start
+        reach = 1.0
+        for normals, offsets in group:
+            along = normals @ step  # (m,)
+            room = offsets - normals @ start  # (m,) > 0 inside
+            ahead = along > 0
+            if ahead.any():
+                reach = min(reach, float(np.min(room[ahead] / along[ahead])) * (1.0 - 1e-6))
+        point = start + max(reach, 0.0) * step
+        for i in members:
+            if not explicit[i]:
+                refs[i] = point
+    return refs
+
+
+def _chebyshev(polys: list[tuple[FloatArray, FloatArray]], d: int) -> tuple[float, FloatArray]:
+    """(depth, centre) of the largest ball inside every polytope {N x ≤ o} of ``polys``
+    (depth < 0: they have no common interior), by linear programming."""
+    from scipy.optimize import linprog
+
+    a = np.vstack([np.column_stack([nn, np.ones(len(nn))]) for nn, _ in polys])
+    b = np.concatenate([o for _, o in polys])
+    c = np.zeros(d + 1)
+    c[-1] = -1.0  # maximise the depth t: N x + t ≤ o with unit normals
+    res = linprog(c, A_ub=a, b_ub=b, bounds=[(None, None)] * d + [(None, 1e6)], method="highs")
+    if res.status != 0:
+        return -math.inf, np.zeros(d)
+    return float(res.x[-1]), np.asarray(res.x[:d], dtype=np.float64)
+
+
 DistanceFn = Callable[[FloatArray], tuple[FloatArray, FloatArray]]
 _KERNELS: weakref.WeakKeyDictionary[Scene, DistanceFn] = weakref.WeakKeyDictionary()
 
@@ -269,6 +435,7 @@ def modulate(
     settings: ModulationSettings,
     velocity_limit: FloatArray | None = None,
     directions: FloatArray | None = None,
+    bound: StepBound | None = None,
 ) -> FloatArray:
     """Modulated velocities (B, d) of nominal ``velocity`` (B, d).
 
@@ -279,19 +446,21 @@ def modulate(
         M_j = λ_e I + (λ_r − λ_e) r nᵀ / (nᵀ r)      (= E D E⁻¹; r = n: λ_e I + (λ_r − λ_e) n nᵀ)
 
     so n·(M_j u) = λ_r n·u whatever r is. The matrices are applied from the farthest obstacle
-    to the nearest (the loop runs over the distance rank, vectorised over the batch), then the
-    guard and the velocity limit scale the result down.
+    to the nearest (the loop runs over the distance rank, vectorised over the batch); with
+    ``settings.escape`` each factor keeps a tangential speed of at least ``escape_speed`` times
+    the normal speed it removed (:func:`_escape`). Then the guard, the step bound ``bound``
+    (:func:`bound_step`; None: none) and the velocity limit act, in that order; the last two
+    only scale or add outward normal components, and scaling keeps the step bound.
     """
     u = np.array(velocity, dtype=np.float64)  # (B, d), updated in place
     b, n_obs = sd.shape
-    if n_obs == 0:
-        return _limit(u, velocity_limit, settings)
     rows = np.arange(b)
     sd_m = sd - settings.margin  # (B, J): distance to the grown obstacle
     order = np.argsort(sd_m, axis=1, kind="stable")  # (B, J), nearest first
     lam_r_all = 1.0 - inv_gamma  # (B, J)
     lam_e_all = 1.0 + inv_gamma
-    speed = np.sqrt(np.einsum("bd,bd->b", u, u))  # (B,) largest speed along the chain
+    nominal_speed = np.sqrt(np.einsum("bd,bd->b", u, u))  # (B,) ‖π(x)‖, m/s
+    speed = nominal_speed.copy()  # (B,) largest speed along the chain
     for rank in range(n_obs - 1, -1, -1):
         j = order[:, rank]
         n = normals[rows, j]  # (B, d)
@@ -302,6 +471,11 @@ def modulate(
             away &= sd_m[rows, j] < 0.0  # never turn an outward motion inward while inside
         lam_r = np.where(away, 1.0, lam_r)  # moving away: M_j = I
         lam_e = np.where(away, 1.0, lam_e)
+        if settings.escape:  # the rows the factor slows down towards the obstacle, outside
+            outside = (~away) & (sd_m[rows, j] >= 0.0)
+            removed = np.where(outside, np.minimum(1.0 - lam_r, 1.0) * -un, 0.0)  # (B,) m/s
+            slowed = np.flatnonzero(removed > 0.0)
+            u_in = u[slowed]  # (S, d) the velocity before the factor
         u *= lam_e[:, None]
         if directions is None:
             u += ((lam_r - lam_e) * un)[:, None] * n
@@ -312,11 +486,134 @@ def modulate(
             r = np.where(ok[:, None], r, n)
             a = un / np.where(ok, nr, 1.0)  # r-coordinate of u in the basis E
             u += ((lam_r - lam_e) * a)[:, None] * r
+        if settings.escape and slowed.size:
+            _escape(u, u_in, n, settings.escape_speed * removed, slowed)
         if n_obs > 1:
             np.maximum(speed, np.sqrt(np.einsum("bd,bd->b", u, u)), out=speed)
+    if settings.escape and n_obs:
+        _leave(u, sd_m, normals, order[:, 0], settings.escape_speed * nominal_speed)
     if settings.guard and n_obs > 1:
         _guard(u, sd_m, normals, lam_r_all, speed)
+    if bound is not None:
+        bound_step(u, bound)
     return _limit(u, velocity_limit, settings)
+
+
+def _escape(
+    u: FloatArray, u_in: FloatArray, n: FloatArray, need: FloatArray, rows: NDArray[np.intp]
+) -> None:
+    """Top up the tangential part of u (B, d) (tangent to the plane of n (B, d)) to ``need``
+    (B,) m/s, in place, in the given ``rows`` (S,); u_in (S, d) is the velocity of those rows
+    before the factor.
+
+    The direction is that of u's own tangential part, so the flow keeps its sense (with the
+    reference basis it leaves the saddle of a face the way it already leans); where u has
+    none (π straight into the face: the paper's stuck configuration) it is that of u_in's
+    tangential part, the direction in which V decreases along the face for a gradient policy;
+    where that vanishes too (π exactly along n), the first vector of the tangent basis of n
+    (in 2D n rotated by +90°: counter-clockwise round the obstacle). Each choice depends on x
+    only: no memory, no hysteresis, the same result for the same inputs.
+    """
+    w, nn, want = u[rows], n[rows], need[rows]
+    wt = w - np.einsum("bd,bd->b", w, nn)[:, None] * nn  # (S, d) tangential part
+    tn = np.sqrt(np.einsum("bd,bd->b", wt, wt))
+    short = tn < want
+    if not short.any():
+        return
+    idx, w, nn, want, wt, tn = rows[short], w[short], nn[short], want[short], wt[short], tn[short]
+    u_in = u_in[short]
+    scale = np.maximum(np.sqrt(np.einsum("bd,bd->b", w, w)), want)
+    direction = wt.copy()
+    flat = tn <= _TINY * scale  # no usable direction of its own
+    if flat.any():
+        ui = u_in[flat]
+        ut = ui - np.einsum("bd,bd->b", ui, nn[flat])[:, None] * nn[flat]
+        un_t = np.sqrt(np.einsum("bd,bd->b", ut, ut))
+        none = un_t <= _TINY * np.sqrt(np.einsum("bd,bd->b", ui, ui))
+        fixed = _tangent_basis(nn[flat])[:, :, 0]
+        direction[flat] = np.where(none[:, None], fixed, ut)
+    direction /= np.sqrt(np.einsum("bd,bd->b", direction, direction))[:, None]
+    # keep what is there (along its own direction) and add the rest along ``direction``
+    u[idx] = w - wt + np.maximum(tn, want)[:, None] * direction
+
+
+def _leave(
+    u: FloatArray,
+    sd_m: FloatArray,
+    normals: FloatArray,
+    deepest: NDArray[np.intp],
+    want: FloatArray,
+) -> None:
+    """Inside the grown obstacle the robot is deepest in (``deepest`` (B,) its index, where
+    sd_m (B, J) < 0), give u (B, d) an outward normal speed of at least ``want`` (B,) m/s, in
+    place: eq. 15 alone pushes out at (sd/ρ)·|n·π|, which is slow near the surface (the robot
+    would creep out over ever smaller steps) and zero where π is tangent to the face."""
+    rows = np.flatnonzero(sd_m[np.arange(len(u)), deepest] < 0.0)
+    if rows.size == 0:
+        return
+    n = normals[rows, deepest[rows]]  # (R, d)
+    missing = want[rows] - np.einsum("bd,bd->b", u[rows], n)
+    u[rows] += np.maximum(missing, 0.0)[:, None] * n
+
+
+@dataclass(frozen=True)
+class StepBound:
+    """The faces that :func:`bound_step` bounds: obstacles and workspace limits alike.
+
+    ``distances`` (B, K) m above the margin (sd − margin for an obstacle, x_i − lower_i and
+    upper_i − x_i for the limits), ``normals`` (B, K, d) unit normals pointing away from the
+    face (towards the free side), ``bounded`` (B, K) which faces count (an obstacle the robot
+    is inside does not: its modulation pushes the robot out), ``dt`` the longest step in s,
+    ``kappa`` the share of the distance one step may close.
+    """
+
+    distances: FloatArray
+    normals: FloatArray
+    bounded: NDArray[np.bool_]
+    dt: float
+    kappa: float
+
+
+def bound_step(u: FloatArray, bound: StepBound) -> None:
+    """Enforce n_k·u ≥ −b_k, b_k = κ·max(e_k − floor, 0)/dt, on u (B, d) in place, for every
+    bounded face k (e_k = ``bound.distances``, floor = :data:`STEP_FLOOR`).
+
+    Guarantee (``docs/modulation.md``): for a convex face set (an obstacle's Minkowski
+    difference, a half-space of the box), e is convex in x with gradient n, so
+    e(x + h·u) ≥ e(x) + h n·u for any h; with 0 < h ≤ dt this gives e' ≥ (1 − κ)e + κ·floor
+    ≥ floor when e ≥ floor and e' ≥ e when 0 < e < floor, at every point of the step (the same
+    inequality holds for every fraction of h). So no step from outside a face's margin can end
+    — or pass — inside it.
+
+    Only the normal components are changed: a violated bound gets exactly its missing normal
+    speed added (the projection onto that half-space of velocities), in a few cyclic sweeps,
+    the tightest face last; any bound still violated after them (concave corners) is met by
+    scaling u down, which keeps all the others since b ≥ 0. Tangential motion is left alone,
+    so the bound stops a robot only where u points into the corner of two bounded faces.
+    """
+    e, nrm, on = bound.distances, bound.normals, bound.bounded
+    b = bound.kappa * np.maximum(e - STEP_FLOOR, 0.0) / bound.dt  # (B, K) m/s
+    un = np.einsum("bkd,bd->bk", nrm, u)  # (B, K)
+    rows = np.flatnonzero(np.any(on & (un < -b), axis=1))
+    if rows.size == 0:
+        return
+    v, nn, bb, act = u[rows], nrm[rows], b[rows], on[rows]
+    r = np.arange(len(rows))
+    order = np.argsort(np.where(act, -bb, np.inf), axis=1, kind="stable")  # tightest last
+    k_faces = e.shape[1]
+    for _ in range(_BOUND_SWEEPS):
+        for rank in range(k_faces):
+            k = order[:, rank]
+            n = nn[r, k]  # (R, d)
+            missing = -bb[r, k] - np.einsum("bd,bd->b", v, n)
+            v += np.where(act[r, k] & (missing > 0.0), missing, 0.0)[:, None] * n
+    un = np.einsum("bkd,bd->bk", nn, v)
+    slack = _BOUND_SLACK * np.sqrt(np.einsum("bd,bd->b", v, v))[:, None]
+    bad = act & (un < -bb - slack)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(bad, bb / -un, np.inf)
+    v *= np.minimum(ratio.min(axis=1), 1.0)[:, None]
+    u[rows] = v
 
 
 def _guard(
@@ -427,15 +724,24 @@ class ModulatedPolicy(Policy):
         self.settings = build_settings(ModulationSettings, settings, **overrides)
         self.goal = policy.goal
         self._distances = clearance_kernel(scene)
-        self._references = np.array([o.world_reference for o in scene.obstacle_hulls]).reshape(
-            -1, scene.dimension
-        )  # (J, d)
+        self._references = reference_points(scene, self.settings.references)  # (J, d)
         self._velocity_limit = np.asarray(scene.velocity_limit, dtype=np.float64)
         planar = self._distances if isinstance(self._distances, PlanarClearance) else None
         self._planar = planar
         self._ref_xl = self._references[:, 0].tolist()
         self._ref_yl = self._references[:, 1].tolist()
         self._vlim = [float(v) for v in self._velocity_limit]
+        self._dt = float(scene.evaluation.dt if self.settings.dt is None else self.settings.dt)
+        inf = self.settings.influence
+        if inf == "auto":
+            inf = AUTO_INFLUENCE * scene.scale
+        assert not isinstance(inf, str)
+        self._influence: float | None = None if inf is None or math.isinf(inf) else float(inf)
+        d = scene.dimension
+        self._lower = np.asarray(scene.lower, dtype=np.float64)
+        self._upper = np.asarray(scene.upper, dtype=np.float64)
+        self._limit_normals = np.concatenate([np.eye(d), -np.eye(d)])  # (2d, d) into the box
+        self._lower_l, self._upper_l = self._lower.tolist(), self._upper.tolist()
 
     # -- kernels --------------------------------------------------------------------------
     def _velocity(self, x: FloatArray) -> FloatArray:
@@ -472,10 +778,9 @@ class ModulatedPolicy(Policy):
 
     def _modulated(self, x: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
         sd, normals = self._distances(x)
-        if sd.shape[1] == 0:
-            return _limit(u, self._velocity_limit, self.settings), sd
         inv, directions = self._gamma_and_directions(x, sd)
-        v = modulate(u, sd, normals, inv, self.settings, self._velocity_limit, directions)
+        bound = self.step_bound(x, sd, normals)
+        v = modulate(u, sd, normals, inv, self.settings, self._velocity_limit, directions, bound)
         return v, sd
 
     def modulate(self, x: ArrayLike, velocity: ArrayLike) -> FloatArray:
@@ -484,11 +789,44 @@ class ModulatedPolicy(Policy):
         u = np.atleast_2d(np.asarray(velocity, dtype=np.float64))
         if u.shape != xa.shape:
             raise ValueError(f"positions {xa.shape} and velocities {u.shape} differ in shape")
-        sd, normals = self._distances(xa)
-        if sd.shape[1] == 0:
-            return _limit(u.copy(), self._velocity_limit, self.settings)
-        inv, directions = self._gamma_and_directions(xa, sd)
-        return modulate(u, sd, normals, inv, self.settings, self._velocity_limit, directions)
+        return self._modulated(xa, u)[0]
+
+    @property
+    def influence(self) -> float | None:
+        """The influence distance in m (``settings.influence`` with "auto" resolved; None:
+        eq. 15 alone)."""
+        return self._influence
+
+    @property
+    def dt(self) -> float:
+        """The longest Euler step (s) the step bound holds for (``settings.dt`` or the scene's)."""
+        return self._dt
+
+    def step_bound(self, x: FloatArray, sd: FloatArray, normals: FloatArray) -> StepBound | None:
+        """The faces the step bound acts on at x (B, d) (None: neither ``step_bound`` nor
+        ``limits`` is on): the obstacles (distances sd − margin, bounded while outside) and
+        the 2d faces of the workspace box (always bounded, so a run outside cannot go on)."""
+        s = self.settings
+        dist, nrm, on = [], [], []
+        if s.step_bound and sd.shape[1]:
+            e = sd - s.margin
+            dist.append(e)
+            nrm.append(normals)
+            on.append(e >= 0.0)
+        if s.limits:
+            e = np.concatenate([x - self._lower, self._upper - x], axis=1)  # (B, 2d)
+            dist.append(e)
+            nrm.append(np.broadcast_to(self._limit_normals, (len(x), *self._limit_normals.shape)))
+            on.append(np.ones(e.shape, dtype=bool))
+        if not dist:
+            return None
+        return StepBound(
+            np.concatenate(dist, axis=1),
+            np.concatenate(nrm, axis=1),
+            np.concatenate(on, axis=1),
+            self._dt,
+            s.kappa,
+        )
 
     def inverse_gamma(self, x: FloatArray, sd: FloatArray) -> FloatArray:
         """1/Γ (B, n_obs) at positions x (B, d) with signed distances sd (B, n_obs) (eq. 15)."""
@@ -498,16 +836,19 @@ class ModulatedPolicy(Policy):
         self, x: FloatArray, sd: FloatArray
     ) -> tuple[FloatArray, FloatArray | None]:
         """1/Γ (B, J) and, for ``basis="reference"``, the unit vectors (x − x_ref)/ρ (B, J, d)."""
+        if sd.shape[1] == 0:
+            return np.zeros(sd.shape), None
         diff = x[:, None, :] - self._references[None]  # (B, J, d) robot ref − obstacle ref
         rho = np.sqrt(np.einsum("bjd,bjd->bj", diff, diff))  # (B, J) m
         s = self.settings
-        inv = inverse_gamma(sd, rho, s.margin, s.max_inverse_gamma, s.influence)
+        inv = inverse_gamma(sd, rho, s.margin, s.max_inverse_gamma, self.influence)
         if s.basis == "normal":
             return inv, None
         return inv, diff / np.maximum(rho, _RHO_EPS)[..., None]
 
     def matrix(self, x: ArrayLike) -> FloatArray:
-        """M(x) (B, d, d) at positions x (B, d) without tail removal, guard or velocity limit."""
+        """M(x) (B, d, d) at positions x (B, d) without tail removal, escape, guard, step bound
+        or velocity limit."""
         xa = np.atleast_2d(np.asarray(x, dtype=np.float64))
         sd, normals = self._distances(xa)
         d = self.dimension
@@ -528,7 +869,7 @@ class ModulatedPolicy(Policy):
         u0, u1 = self.policy._velocity(x)[0].tolist()
         x0, x1 = float(x[0, 0]), float(x[0, 1])
         contacts = self._planar.single(x0, x1)
-        margin, cap, influence = s.margin, s.max_inverse_gamma, s.influence
+        margin, cap, influence = s.margin, s.max_inverse_gamma, self.influence
         reference = s.basis == "reference"
         sdm, nx_l, ny_l, inv, dirs = [], [], [], [], []
         for (d, nx, ny), cx, cy in zip(contacts, self._ref_xl, self._ref_yl, strict=True):
@@ -548,7 +889,7 @@ class ModulatedPolicy(Policy):
                 rho = max(rho, _RHO_EPS)
                 dirs.append((rx / rho, ry / rho))
         order = sorted(range(len(sdm)), key=sdm.__getitem__)  # nearest first, stable
-        speed = math.hypot(u0, u1)
+        speed = nominal = math.hypot(u0, u1)
         for j in reversed(order):
             nx, ny, g = nx_l[j], ny_l[j], inv[j]
             lam_e = 1.0 + g
@@ -565,8 +906,18 @@ class ModulatedPolicy(Policy):
                 else:
                     rx, ry = nx, ny
             c = (lam_r - lam_e) * a
+            i0, i1 = u0, u1
             u0, u1 = lam_e * u0 + c * rx, lam_e * u1 + c * ry
+            if s.escape and sdm[j] >= 0.0:
+                need = s.escape_speed * min(g, 1.0) * -un
+                if need > 0.0:
+                    u0, u1 = _escape_one(u0, u1, i0, i1, nx, ny, need)
             speed = max(speed, math.hypot(u0, u1))
+        if s.escape and order and sdm[order[0]] < 0.0:
+            k = order[0]
+            missing = s.escape_speed * nominal - (u0 * nx_l[k] + u1 * ny_l[k])
+            if missing > 0.0:
+                u0, u1 = u0 + missing * nx_l[k], u1 + missing * ny_l[k]
         if s.guard and len(order) > 1:
             scale = 1.0
             for j in range(len(sdm)):
@@ -576,6 +927,19 @@ class ModulatedPolicy(Policy):
                     if un < -allowed:
                         scale = min(scale, allowed / -un)
             u0, u1 = u0 * scale, u1 * scale
+        faces: list[tuple[float, float, float, bool]] = []  # (e, n_x, n_y, bounded)
+        if s.step_bound:
+            faces += [(e, nx, ny, e >= 0.0) for e, nx, ny in zip(sdm, nx_l, ny_l, strict=True)]
+        if s.limits:
+            (lo0, lo1), (up0, up1) = self._lower_l, self._upper_l
+            faces += [
+                (x0 - lo0, 1.0, 0.0, True),
+                (x1 - lo1, 0.0, 1.0, True),
+                (up0 - x0, -1.0, 0.0, True),
+                (up1 - x1, 0.0, -1.0, True),
+            ]
+        if faces:
+            u0, u1 = _bound_one(u0, u1, faces, s.kappa, self._dt)
         if s.respect_velocity_limit:
             ratio = max(abs(u0) / self._vlim[0], abs(u1) / self._vlim[1])
             if ratio > 1.0:
@@ -621,6 +985,50 @@ class ModulatedPolicy(Policy):
         return cls(inner, scene, settings)
 
 
+def _escape_one(
+    u0: float, u1: float, i0: float, i1: float, nx: float, ny: float, need: float
+) -> tuple[float, float]:
+    """:func:`_escape` for one 2D velocity (u0, u1), input (i0, i1), normal (nx, ny)."""
+    wn = u0 * nx + u1 * ny
+    t0, t1 = u0 - wn * nx, u1 - wn * ny
+    tn = math.hypot(t0, t1)
+    if tn >= need:
+        return u0, u1
+    if tn <= _TINY * max(math.hypot(u0, u1), need):
+        inn = i0 * nx + i1 * ny
+        t0, t1 = i0 - inn * nx, i1 - inn * ny
+        if math.hypot(t0, t1) <= _TINY * math.hypot(i0, i1):
+            t0, t1 = -ny, nx
+    norm = math.hypot(t0, t1)
+    keep = max(tn, need)
+    return u0 - (u0 - wn * nx) + keep * t0 / norm, u1 - (u1 - wn * ny) + keep * t1 / norm
+
+
+def _bound_one(
+    u0: float, u1: float, faces: list[tuple[float, float, float, bool]], kappa: float, dt: float
+) -> tuple[float, float]:
+    """:func:`bound_step` for one 2D velocity; ``faces`` as (e, n_x, n_y, bounded)."""
+    b = [kappa * max(e - STEP_FLOOR, 0.0) / dt for e, _, _, _ in faces]
+    if not any(
+        on and u0 * nx + u1 * ny < -bk for (_, nx, ny, on), bk in zip(faces, b, strict=True)
+    ):
+        return u0, u1
+    order = sorted(range(len(faces)), key=lambda k: -b[k] if faces[k][3] else math.inf)
+    for _ in range(_BOUND_SWEEPS):
+        for k in order:
+            _, nx, ny, on = faces[k]
+            missing = -b[k] - (u0 * nx + u1 * ny)
+            if on and missing > 0.0:
+                u0, u1 = u0 + missing * nx, u1 + missing * ny
+    slack = _BOUND_SLACK * math.hypot(u0, u1)
+    scale = 1.0
+    for (_, nx, ny, on), bk in zip(faces, b, strict=True):
+        un = u0 * nx + u1 * ny
+        if on and un < -bk - slack:
+            scale = min(scale, bk / -un)
+    return u0 * scale, u1 * scale
+
+
 def velocity_and_value(policy: Policy, x: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Velocities (B, d) and V (B,) of ``policy`` at x (B, d), in one call where the policy
     defines ``velocity_and_value(x)`` (an optional method of the policy contract), else two."""
@@ -638,13 +1046,18 @@ def avoid(policy: Policy, scene: Scene, **settings: Any) -> ModulatedPolicy:
 
 
 __all__ = [
+    "PAPER",
+    "STEP_FLOOR",
     "ModulatedPolicy",
     "ModulationSettings",
     "PlanarClearance",
+    "StepBound",
     "avoid",
+    "bound_step",
     "clearance_kernel",
     "inverse_gamma",
     "modulate",
     "modulation_matrix",
+    "reference_points",
     "velocity_and_value",
 ]

@@ -79,7 +79,7 @@ def _common(p: argparse.ArgumentParser) -> None:
         "--basis",
         choices=("normal", "reference"),
         default=None,
-        help="with --avoid: first basis vector of the modulation (default normal)",
+        help="with --avoid: first basis vector of the modulation (default reference)",
     )
 
 

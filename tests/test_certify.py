@@ -11,6 +11,8 @@ import torch
 from lyapunov_policy import parse_scene
 from lyapunov_policy.certify import (
     BLOCKED,
+    BOUNDARY,
+    BOUNDS,
     CERTIFIED,
     GOAL,
     REFUTED,
@@ -18,8 +20,10 @@ from lyapunov_policy.certify import (
     IntervalLyapunov,
     certify,
     interval_network,
+    interval_network_hessian,
 )
 from lyapunov_policy.cli import main as cli_main
+from lyapunov_policy.commands.guarantees import CERTIFY_BOUNDS
 from lyapunov_policy.lyapunov import LyapunovNet, LyapunovPolicy
 from lyapunov_policy.modulation import ModulatedPolicy
 from lyapunov_policy.policy import AttractorPolicy, SpeedProfile
@@ -105,9 +109,127 @@ def test_interval_network_is_exact_on_a_point_up_to_the_rounding_margin(scene):
     assert d_lo is not None and d_hi is not None and np.max(d_hi - d_lo) < 1e-9
 
 
-def test_decrease_certified_cells_really_decrease_at_samples(scene):
+def autograd_derivatives(pol: LyapunovPolicy, x: np.ndarray):
+    """V (N,), ∇V (N, d), ∇²V (N, d, d) in float64 by autograd (the reference)."""
+    xt = torch.tensor(x, dtype=torch.float64, requires_grad=True)
+    v = pol.net(xt)
+    (g,) = torch.autograd.grad(v.sum(), xt, create_graph=True)
+    rows = [torch.autograd.grad(g[:, i].sum(), xt, retain_graph=True)[0] for i in range(x.shape[1])]
+    return v.detach().numpy(), g.detach().numpy(), torch.stack(rows, 1).detach().numpy()
+
+
+def samples_in(lo: np.ndarray, hi: np.ndarray, k: int, rng) -> np.ndarray:
+    """(B, k + 2^d, d): k uniform samples and the corners of every box."""
+    n, d = lo.shape
+    x = lo[:, None, :] + (hi - lo)[:, None, :] * rng.uniform(0, 1, (n, k, d))
+    corners = [np.where(np.array(c, dtype=bool), hi, lo) for c in np.ndindex(*([2] * d))]
+    return np.concatenate([x, np.stack(corners, 1)], axis=1)
+
+
+def test_hessian_of_the_network_matches_finite_differences_and_is_tight_on_a_point(scene):
+    pol = random_policy(scene, (8, 8), seed=3, gain=2.0)
+    layers = pol.net.layers()
+    u = np.array([[0.1, -0.2], [-0.5, 0.7], [0.3, 0.3]])
+    p_lo, p_hi, g_lo, g_hi, h_lo, h_hi = interval_network_hessian(layers, u, u)
+    assert np.max(h_hi - h_lo) < 1e-9 and np.max(g_hi - g_lo) < 1e-9
+    # Central differences of the (point) gradient bounds, float64.
+    step = 1e-6
+    for i in range(2):
+        e = np.zeros(2)
+        e[i] = step
+        _, _, a, _, _, _ = interval_network_hessian(layers, u + e, u + e)
+        _, _, b, _, _, _ = interval_network_hessian(layers, u - e, u - e)
+        np.testing.assert_allclose(h_lo[:, i, :], (a - b) / (2 * step), atol=1e-6)
+    phi = pol.net.phi(torch.as_tensor(u)).numpy()
+    assert np.all(p_lo <= phi) and np.all(phi <= p_hi)
+
+
+@pytest.mark.parametrize(("gain", "d"), [(1.0, 2), (3.0, 2), (2.0, 3)])
+def test_second_order_bounds_hold_at_dense_samples_inside_every_box(scene, gain, d):
+    # V, ∇V and ∇²V (the tanh network and the norm term) at samples and corners of 120 boxes
+    # of widths 1e-4 to 0.2 m lie inside the bounds of IntervalLyapunov.second_order.
+    torch.manual_seed(4)
+    net = LyapunovNet(np.full(d, 0.5), 1.0, (16, 16, 16), dtype=torch.float64)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.mul_(gain)
+    pol = LyapunovPolicy(net, SpeedProfile(0.5, 0.05))
+    ivl = IntervalLyapunov(pol, chunk=50)  # several chunks
+    rng = np.random.default_rng(d)
+    lo = rng.uniform(-0.1, 1.0, (120, d))
+    hi = lo + rng.uniform(1e-4, 0.2, (120, d))
+    b = ivl.second_order(lo, hi)
+    x = samples_in(lo, hi, 200, rng)
+    v, g, h = autograd_derivatives(pol, x.reshape(-1, d))
+    v, g, h = v.reshape(120, -1), g.reshape(120, -1, d), h.reshape(120, -1, d, d)
+    assert np.all(v >= b.v_lo[:, None]) and np.all(v <= b.v_hi[:, None])
+    has = np.all(np.isfinite(b.g_lo), axis=1)
+    assert has.sum() > 100
+    assert np.all(g[has] >= b.g_lo[has, None]) and np.all(g[has] <= b.g_hi[has, None])
+    assert np.all(h[has] >= b.h_lo[has, None]) and np.all(h[has] <= b.h_hi[has, None])
+    assert np.all(np.isnan(b.h_lo[~has]))  # boxes that hold the goal: no derivatives
+    # Not vacuous: the Hessian interval shrinks with the box (10× smaller boxes, ≥ 5× tighter).
+    centre = rng.uniform(0.0, 0.4, (50, d))
+    wide = ivl.second_order(centre - 5e-3, centre + 5e-3)
+    narrow = ivl.second_order(centre - 5e-4, centre + 5e-4)
+    ratio = np.median(narrow.h_hi - narrow.h_lo) / np.median(wide.h_hi - wide.h_lo)
+    assert ratio < 0.2
+
+
+def test_taylor_cell_bounds_hold_at_samples(scene):
+    # The second-order V bounds and the decrease bound of a cell contain the point values.
+    from lyapunov_policy.certify import _taylor_cells
+
+    pol = random_policy(scene, (16, 16), seed=5, gain=2.0)
+    ivl = IntervalLyapunov(pol)
+    rng = np.random.default_rng(2)
+    lo = rng.uniform(0.0, 0.6, (200, 2))
+    hi = lo + rng.uniform(1e-3, 0.05, (200, 2))
+    dt, eps = 0.01, 1e-3
+    cb = _taylor_cells(ivl, pol, lo, hi, dt, eps)
+    x = samples_in(lo, hi, 200, rng)
+    flat = x.reshape(-1, 2)
+    v = pol.value(flat).reshape(200, -1)
+    step = dt * pol(flat)
+    v1 = pol.value(flat + step).reshape(200, -1)
+    step = step.reshape(200, -1, 2)
+    assert np.all(v >= cb.v_lo[:, None]) and np.all(v <= cb.v_hi[:, None])
+    fin = np.isfinite(cb.decrease)
+    assert fin.sum() > 100
+    assert np.all((v1 - (1 - eps) * v)[fin] <= cb.decrease[fin, None])
+    assert np.all(step >= cb.step_lo[:, None]) and np.all(step <= cb.step_hi[:, None])
+
+
+def test_quadratic_form_bounds_hold_for_random_matrices_and_steps():
+    from lyapunov_policy.certify import _quadratic_range, _step_curvature
+
+    rng = np.random.default_rng(3)
+    n, d = 300, 3
+    a = rng.normal(size=(n, d, d))
+    a = a + a.transpose(0, 2, 1)
+    w = rng.uniform(0, 1, (n, d, d))
+    w = w + w.transpose(0, 2, 1)
+    h_lo, h_hi = a - w, a + w
+    r = rng.uniform(0, 1, (n, d))
+    d_lo = rng.normal(size=(n, d))
+    d_hi = d_lo + rng.uniform(0, 1, (n, d))
+    length = np.linalg.norm(np.maximum(np.abs(d_lo), np.abs(d_hi)), axis=1)
+    q_lo, q_hi = _quadratic_range(h_lo, h_hi, r)
+    curv = _step_curvature(h_lo, h_hi, d_lo, d_hi, length)
+    for _ in range(50):
+        t = rng.uniform(0, 1, (n, d, d))
+        hm = h_lo + (h_hi - h_lo) * 0.5 * (t + t.transpose(0, 2, 1))  # symmetric, in the box
+        delta = r * rng.uniform(-1, 1, (n, d))
+        q = np.einsum("ni,nij,nj->n", delta, hm, delta)
+        assert np.all(q >= q_lo) and np.all(q <= q_hi)
+        step = d_lo + (d_hi - d_lo) * rng.uniform(0, 1, (n, d))
+        assert np.all(np.einsum("ni,nij,nj->n", step, hm, step) <= curv)
+
+
+@pytest.mark.parametrize("bound", ["taylor", "interval"])
+def test_decrease_certified_cells_really_decrease_at_samples(scene, bound):
     pol = random_policy(scene, (16, 16), seed=2, gain=2.0)
-    cert = certify(pol, scene, depth=3, cell_size=0.125)
+    cert = certify(pol, scene, depth=3, cell_size=0.125, bound=bound)
     cells = np.flatnonzero(cert.status == CERTIFIED)
     assert len(cells) > 50
     rng = np.random.default_rng(1)
@@ -207,6 +329,107 @@ def test_max_cells_stops_the_refinement_and_keeps_a_partition(scene):
     total = float(np.prod(scene.upper - scene.lower))
     assert cut.areas.sum() == pytest.approx(total, rel=1e-9)
     assert cut.area_by_status()["certified"] <= full.area_by_status()["certified"] + 1e-12
+    quick = certify(pol, scene, depth=3, cell_size=0.125, time_budget=1e-9)
+    assert quick.info["stopped_at_time_budget"] and not full.info["stopped_at_time_budget"]
+    assert len(quick.status) == 64  # the base grid only: no level was split
+    assert quick.areas.sum() == pytest.approx(total, rel=1e-9)
+
+
+def test_taylor_bound_certifies_more_than_first_order_intervals(scene):
+    pol = random_policy(scene, (16, 16), seed=2, gain=2.0)
+    taylor = certify(pol, scene, depth=3, cell_size=0.125, boundary_depth=0)
+    first = certify(pol, scene, depth=3, cell_size=0.125, boundary_depth=0, bound="interval")
+    assert taylor.info["bound"] == "taylor" and first.info["bound"] == "interval"
+    assert taylor.certified_fraction > first.certified_fraction + 0.01
+    # Same partition rules: the free area (certified + refuted + undecided + goal) agrees.
+    assert taylor.free_area == pytest.approx(first.free_area, rel=1e-12)
+
+
+def test_boundary_cells_are_split_further_and_bound_the_free_area(scene):
+    pol = random_policy(scene, (8,), gain=0.1)
+    flat = certify(pol, scene, depth=2, cell_size=0.125, boundary_depth=0)
+    deep = certify(pol, scene, depth=2, cell_size=0.125, boundary_depth=2)
+    side = lambda c, k: (c.upper - c.lower)[c.status == k, 0]  # noqa: E731
+    assert side(deep, BOUNDARY).max() == pytest.approx(side(flat, BOUNDARY).max() / 4)
+    assert side(deep, REFUTED).size == 0 or side(deep, REFUTED).min() >= side(deep, BOUNDARY).max()
+    a, b = flat.area_by_status(), deep.area_by_status()
+    assert b["boundary"] < 0.5 * a["boundary"]
+    assert b["certified"] > a["certified"]
+    for c in (flat, deep):
+        assert c.certified_fraction_lower <= c.certified_fraction
+        total = c.free_area + c.area_by_status()["boundary"]
+        assert c.certified_fraction_lower == pytest.approx(c.area_by_status()["certified"] / total)
+    # The true free area (dense samples) lies between the proven-free and the non-blocked area.
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 1, (40_000, 2))
+    free = scene.is_free(x).mean()
+    assert deep.free_area - 0.01 <= free <= deep.free_area + b["boundary"] + 0.01
+
+
+def test_three_dimensional_scene_is_certified_soundly():
+    scene3 = parse_scene(
+        """
+name = "box3"
+dimension = 3
+goal = [0.8, 0.5, 0.5]
+lower = [0.0, 0.0, 0.0]
+upper = [1.0, 1.0, 1.0]
+velocity_limit = 0.5
+safety_distance = 0.02
+[robot]
+box = { center = [0.0, 0.0, 0.0], size = [0.04, 0.04, 0.04] }
+[[obstacles]]
+name = "block"
+box = { center = [0.4, 0.5, 0.5], size = [0.2, 0.2, 0.2] }
+[demonstrations]
+grid_step = 0.25
+[evaluation]
+dt = 0.01
+steps = 300
+tolerance = 0.03
+""",
+        where="test:box3",
+    )
+    torch.manual_seed(0)
+    net = LyapunovNet(scene3.goal, 1.0, (8, 8), dtype=torch.float64)
+    pol = LyapunovPolicy(net, SpeedProfile.for_scene(scene3.velocity_limit, scene3.scale))
+    cert = certify(pol, scene3, depth=1, cell_size=0.25, boundary_depth=1)
+    assert cert.areas.sum() == pytest.approx(1.0, rel=1e-9)
+    cells = np.flatnonzero(cert.status == CERTIFIED)
+    assert cert.certified_fraction > 0.9 and len(cells) > 20
+    rng = np.random.default_rng(0)
+    x = samples_in(cert.lower[cells], cert.upper[cells], 20, rng).reshape(-1, 3)
+    dt, eps = cert.settings["dt"], cert.settings["epsilon"]
+    v = pol.value(x)
+    assert np.all(v > 0) and np.all(pol.value(x + dt * pol(x)) <= (1 - eps) * v)
+    assert np.all(scene3.is_free(x))
+
+
+def test_splitting_certified_cells_at_the_edges_tightens_rho(scene):
+    # A large certified cell at the limits has a direction box wide enough to poke out of the
+    # workspace; its children (certified by inheritance) have tighter reach boxes.
+    pol = random_policy(scene, (16, 16), gain=0.05)
+    flat = certify(pol, scene, depth=3, cell_size=0.125, reach_depth=0)
+    split = certify(pol, scene, depth=3, cell_size=0.125)
+    a, b = flat.area_by_status(), split.area_by_status()
+    assert b["certified"] >= a["certified"] - 1e-12
+    assert split.rho > flat.rho
+    assert len(split.status) > len(flat.status)
+
+
+def test_a_coarser_region_of_attraction_mask_only_lowers_rho(scene, monkeypatch):
+    import lyapunov_policy.certify as certify_module
+
+    pol = random_policy(scene, (16, 16), gain=0.05)
+    fine = certify(pol, scene, depth=3, cell_size=0.125)
+    monkeypatch.setattr(certify_module, "MASK_CELLS", 16 * 16)
+    coarse = certify(pol, scene, depth=3, cell_size=0.125)
+    assert fine.info["mask_grid"] == [64, 64] and coarse.info["mask_grid"] == [16, 16]
+    assert np.array_equal(fine.status, coarse.status)
+    assert 0 < coarse.rho <= fine.rho
+    monkeypatch.setattr(certify_module, "MASK_CELLS", 8)
+    with pytest.raises(CertificateError, match="too fine"):
+        certify(pol, scene, depth=1, cell_size=0.125)
 
 
 def test_certificate_is_deterministic_and_saves_json(scene, tmp_path):
@@ -233,6 +456,10 @@ def test_bad_input_raises(scene):
     pol = random_policy(scene, (8,))
     with pytest.raises(CertificateError, match="depth"):
         certify(pol, scene, depth=-1)
+    with pytest.raises(CertificateError, match="boundary_depth"):
+        certify(pol, scene, boundary_depth=9)
+    with pytest.raises(CertificateError, match="bound must be one of"):
+        certify(pol, scene, bound="crown")
     with pytest.raises(TypeError, match="unknown setting"):
         certify(pol, scene, resolution=3)
 
@@ -250,4 +477,7 @@ def test_cli_certify_writes_json_and_figure(scene, tmp_path):
     assert rc == 0
     summary = json.loads((out / "certificate_summary.json").read_text())
     assert summary["certified_fraction"] > 0.9
+    assert summary["certified_fraction_lower"] <= summary["certified_fraction"]
+    assert summary["info"]["bound"] == "taylor"
+    assert CERTIFY_BOUNDS == BOUNDS
     assert (out / "certificate.json").is_file() and (out / "certificate.png").stat().st_size > 0

@@ -92,6 +92,28 @@ def test_refine_adds_demonstrations_from_counterexamples_and_retrains(scene, sta
     assert json.dumps(summary)
 
 
+@pytest.mark.filterwarnings("ignore:Lyapunov training ended")
+def test_retraining_is_capped_by_what_is_left_of_the_time_budget(scene, start, monkeypatch):
+    import lyapunov_policy.refine as refine_module
+
+    budgets = []
+    real = refine_module.fit_lyapunov
+
+    def spy(*args, **kwargs):
+        budgets.append(kwargs.get("time_budget"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(refine_module, "fit_lyapunov", spy)
+    demos, policy = start
+    res = refine(policy, scene, demos, rounds=1, max_starts=1, epochs=5, time_budget=600.0,
+                 falsify_with=FALSIFY)  # fmt: skip
+    assert len(budgets) == 1 and budgets[0] is not None
+    assert 1.0 <= budgets[0] < 600.0  # the falsification and the planning came first
+    assert res.rounds[0]["planned"] == 1
+    refine(policy, scene, demos, rounds=1, max_starts=1, epochs=5, falsify_with=FALSIFY)
+    assert budgets[1] is None  # no refinement budget: the model's own settings apply
+
+
 def test_refine_with_zero_rounds_changes_nothing(scene, start):
     demos, policy = start
     res = refine(policy, scene, demos, rounds=0, falsify_with=FALSIFY)

@@ -132,6 +132,7 @@ GUARANTEES = {
         "epsilon": 0.5,
     },
     "certify": {"depth": 2, "cell_size": 0.25},
+    "dense_starts": 300,
 }
 
 
@@ -146,7 +147,11 @@ def test_guarantees_refine_and_certify(run, tmp_path):
     assert load_policy(tmp_path / "lyapunov_refined.lp").kind == "lyapunov"
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     g = metrics["guarantees"]
-    assert set(g) == {"refinement", "certificate", "settings"}
+    assert set(g) == {"refinement", "certificate", "settings", "dense"}
+    dense = g["dense"]
+    assert dense["runs"] >= 300 and g["settings"]["dense_starts"] == 300
+    assert dense["reached"] + dense["stuck"] == dense["runs"]
+    assert metrics["wall_times_s"]["dense_s"] >= dense["wall_time_s"] > 0
     ref, cert = g["refinement"], g["certificate"]
     assert ref["status"] in ("clean", "no_new_demonstrations", "budget")
     assert ref["rounds_run"] == len(ref["rounds"]) == 1
@@ -170,7 +175,9 @@ def test_guarantees_refine_and_certify(run, tmp_path):
     assert metrics["wall_times_s"]["refine_s"] > 0 and metrics["wall_times_s"]["certify_s"] > 0
     report = (tmp_path / "report.md").read_text()
     section = report.split("## Guarantees", 1)[1].split("\n## ", 1)[0]
-    assert f"{100 * cert['certified_fraction']:.2f}% of the free area" in section
+    assert f"{100 * cert['certified_fraction']:.2f}% of the free cells" in section
+    assert cert["certified_fraction_lower"] <= cert["certified_fraction"]
     assert "V > 0" in section and "ρ_sublevel" in section
+    assert f"dense check: {dense['runs']} free starts" in section
     assert "![certificate.png](certificate.png)" in report
     assert result.metrics["guarantees"]["certificate"] == cert

@@ -11,48 +11,65 @@ here on every point of a cell):
 Nothing is sampled: every bound is an interval computed in float64 with outward rounding.
 
 * **Interval bound propagation** (:func:`interval_network`) pushes a box of u = (x − x_g)/s
-  through φ's affine layers in centre/radius form (c' = Wc + b, r' = |W| r, widened by a
-  relative 1e-12 of |W||c| + |b| + |W| r for float rounding) and through tanh (monotone:
-  [tanh(lo), tanh(hi)], widened by 1e-15). The input gradient ∂φ/∂u = W₁ diag(1 − h₁²) … W_L
-  diag(1 − h_L²) w_out is bounded by the same pass run backwards, with interval products of
-  the gradient intervals and the intervals of 1 − h² ∈ [0, 1]. ‖u‖ and u/‖u‖ are bounded
-  exactly over a box (u/‖u‖ componentwise by monotonicity in u_i and in Σ_{j≠i} u_j²).
-* **V over a cell** is the tighter of the IBP interval and the mean-value form
-  V(c) ± Σ_i max|∂V/∂x_i|·r_i (r the half widths), with V(c) itself an IBP interval.
-* **The step** is bounded by the mean-value theorem on the segment [x, x'] ⊂ B, the cell
-  grown by e = dt·max speed on the cell: with G the interval of ∇V over B,
-  V(x') − V(x) = ∇V(ξ)·h, h = −dt σ(x) ∇V(x)/‖∇V(x)‖, and both ∇V(ξ) and ∇V(x) lie in G, so
+  through φ's affine layers in centre/radius form and through tanh (monotone), and bounds the
+  input gradient by the same pass run backwards. ‖u‖ and u/‖u‖ are bounded exactly over a box.
+* **Second derivatives** (:func:`interval_network_hessian`): forward-mode propagation of
+  intervals of h_k, ∂h_k/∂u and ∂²h_k/∂u² through the layers (tanh' = 1 − h², tanh'' =
+  2h³ − 2h), in midpoint-radius arithmetic; the norm term adds (I − ûûᵀ)/‖u‖
+  (:meth:`IntervalLyapunov.second_order`).
+* **The cell bounds** (``bound="taylor"``, the default; :func:`_taylor_cells`). With c the
+  centre of C, r its half widths, H_C ∋ ∇²V over C:
+  ∇V(x) ∈ ∇V(c) ± |H_C|r (mean-value form), V(x) ∈ V(c) ± |∇V(c)|·r + ½[δᵀH_Cδ] (Taylor),
+  both intersected with the IBP bounds. For the step x' = x + Δ(x), Δ = −dt σ(x) e(x),
+  e = ∇V/‖∇V‖ and σ the effective speed, Taylor's theorem on the segment [x, x'] gives
+  V(x') − V(x) = ∇V(x)·Δ(x) + ½ΔᵀH(ξ)Δ = −dt σ(x)‖∇V(x)‖ + ½ΔᵀH(ξ)Δ with ξ in the hull S of
+  C and its segments, so
 
-      V(x') − (1 − ε)V(x) ≤ −dt·σ_min·D_min/N_max + ε·V_max(C),
+      V(x') − (1 − ε)V(x) ≤ −dt·σ_min·min_C ‖∇V‖ + ½·max_{H ∈ H_S, Δ ∈ Δ(C)} ΔᵀHΔ + ε·V_max(C).
 
-  with D_min = min_{a,b ∈ G} a·b (> 0 needed), N_max = max_{a ∈ G} ‖a‖, σ_min the least
-  speed on C (the taper max_speed·min(1, ‖x − x_g‖/τ) and the per-axis limit scaling give
-  σ ≥ min(max_speed·min(1, r_min/τ), min_i limit_i)), V_max the upper bound of V on C. A
-  cell is *certified* when V_min(C) > 0 and this bound is < 0. V is not differentiable at the
-  goal, so a cell whose B holds the goal is never certified by this argument.
+  The first-order term pairs ∇V(x) with its own direction at the same x, so nothing is lost
+  to the dependency between a gradient box and a direction box, and the only interval over the
+  larger hull S is multiplied by (dt σ)². σ_min: the taper max_speed·min(1, ‖x − x_g‖/τ) and
+  the per-axis limit scaling give σ ≥ min(max_speed·min(1, r_min/τ), min_i limit_i). The
+  overestimation of these forms shrinks quadratically with the cell, that of plain IBP only
+  linearly. ``bound="interval"`` keeps the first-order bound (:func:`_decrease_bound`:
+  ∇V·Δ ≤ −dt σ min_{g ∈ G_j, e ∈ E} g·e on ``pieces`` pieces of the segment).
+* A cell is *certified* when V_min(C) > 0 and the decrease bound is < 0. V is not
+  differentiable at the goal, so a cell whose S holds the goal is never certified.
 
 **Free cells.** The robot translates, so the signed distance sd(x) to each obstacle is
 1-Lipschitz in x: a cell with centre c and half diagonal ρ_c is *free* (every point at least
 d_safe from every obstacle) when sd(c) − ρ_c ≥ d_safe, *blocked* (no point is) when
-sd(c) + ρ_c < d_safe; otherwise it is split (a *boundary* cell at the depth limit).
+sd(c) + ρ_c < d_safe; otherwise it is split, ``boundary_depth`` levels further than the other
+cells (a *boundary* leaf at the end). The true free set F = {sd ≥ d_safe} therefore lies
+between the free leaves and the free plus boundary leaves: ``certified_fraction`` (certified
+/ free leaves, the "free cells") and ``certified_fraction_lower`` (certified / free plus
+boundary leaves, a sound lower bound of the certified share of F) bracket it.
 
 **Adaptive refinement.** The workspace is covered by a base grid; free cells that are neither
-certified nor inside the goal ball, and boundary cells, are split into 2^d children down to
-``depth`` levels. A free cell whose centre violates (P) or (D) in a float64 point evaluation is
-*refuted* (the centre is the counterexample; it is still split so that the refuted area is
-tight). A leaf inside the goal ball (radius ``goal_radius``, default the rollout tolerance), or
-an undecided leaf that meets it, is a *goal* cell.
+certified nor inside the goal ball, and boundary cells, are split into 2^d children, down to
+``depth`` levels (``depth + boundary_depth`` for boundary cells) within ``max_cells`` and
+``time_budget`` (when either is spent, the cells of that level stay leaves as they are). A free
+cell whose centre violates (P) or (D) in a float64 point evaluation is *refuted* (the centre
+is the counterexample; it is still split so that the refuted area is tight). A certified cell
+whose reach box (below) leaves the limits or is not proven free is split as well, down to
+``reach_depth`` (default ``depth``): its children inherit the proof, and their reach boxes
+are tighter, which is what ρ depends on. A leaf inside the goal ball (radius
+``goal_radius``, default the rollout tolerance), or an undecided leaf that meets it, is a
+*goal* cell.
 
 **Region of attraction.** Let ρ be the least lower bound of V over (a) every non-certified,
-non-goal leaf that meets a certified cell's grown box B, and (b) the parts of those boxes that
-lie outside the workspace limits. Then R = {x in a certified cell : V(x) < ρ} is forward
-invariant until it enters a goal cell: from x ∈ R, x' lies in B with V(x') ≤ (1 − ε)V(x) < ρ,
-so x' is inside the limits and not in any bad leaf, i.e. in a certified or a goal cell. V
-falls by the factor (1 − ε) every step and is at least min V over the certified cells > 0, so
-every Euler rollout of π from R reaches a goal cell in finitely many steps, staying at least
-d_safe from every obstacle at every step (and between steps when dt·max_speed ≤ d_safe). The
-stricter ``rho_sublevel`` (the least lower bound of V over *all* bad leaves) gives
-{V < rho_sublevel} ∩ workspace ⊆ certified ∪ goal cells.
+non-goal leaf that meets a certified cell's reach box C + [Δ_min, Δ_max], and (b) the parts of
+those boxes that lie outside the workspace limits. Then R = {x in a certified cell : V(x) < ρ}
+is forward invariant until it enters a goal cell: from x ∈ R, x' lies in the reach box with
+V(x') ≤ (1 − ε)V(x) < ρ, so x' is inside the limits and not in any bad leaf, i.e. in a
+certified or a goal cell. V falls by the factor (1 − ε) every step and is at least min V over
+the certified cells > 0, so every Euler rollout of π from R reaches a goal cell in finitely
+many steps, staying at least d_safe from every obstacle at every step (and between steps when
+dt·max_speed ≤ d_safe). The stricter ``rho_sublevel`` (the least lower bound of V over *all*
+bad leaves) gives {V < rho_sublevel} ∩ workspace ⊆ certified ∪ goal cells. "Meets" is
+decided on a mask grid of the depth-``depth`` cells (coarser where that grid would exceed
+:data:`MASK_CELLS`, in 3D) with every box rounded outwards.
 
 **Assumptions.** The certificate is about the nominal policy (no modulation; in R it is not
 needed), in exact arithmetic for the rollout itself (the rollout's float64 rounding is not
@@ -91,6 +108,12 @@ _TANH_PAD = 1e-15
 #: Leaf statuses of a :class:`Certificate` (the codes are the indices).
 STATUSES = ("certified", "refuted", "undecided", "goal", "boundary", "blocked")
 CERTIFIED, REFUTED, UNDECIDED, GOAL, BOUNDARY, BLOCKED = range(6)
+#: Most cells of the region-of-attraction mask (the level used drops below ``depth`` above it).
+MASK_CELLS = 2**24
+#: (V_lo, V_hi) of a cell without a certified parent: no information.
+_NO_V = np.array([-np.inf, np.inf])
+#: The cell bounds :func:`certify` can use (``CertifySettings.bound``).
+BOUNDS = ("taylor", "interval")
 
 
 class CertificateError(LyapunovPolicyError, ValueError):
@@ -103,12 +126,16 @@ class CertifySettings:
 
     cell_size: float | None = None  # m, side of the base grid cells; None: scene.scale / 16
     depth: int = 6  # maximum number of 2^d splits of a base cell
+    boundary_depth: int = 2  # further splits of cells that meet an obstacle's boundary
+    reach_depth: int | None = None  # certified cells that may step out of F: split to it
     max_cells: int = 2_000_000  # budget of cells evaluated in all (the refinement stops there)
+    time_budget: float | None = None  # s; no further split once spent (checked per level)
     dt: float | None = None  # s, the Euler step of the decrease; None: scene.evaluation.dt
     epsilon: float | None = None  # required relative decrease per step; None: the model's ε
     goal_radius: float | None = None  # m, excluded ball around the goal; None: the tolerance
-    pieces: int = 4  # pieces of the Euler segment, each bounded by its own gradient box
-    chunk: int = 4096  # cells per batched interval pass
+    bound: str = "taylor"  # "taylor": second-order forms; "interval": first-order IBP only
+    pieces: int = 4  # "interval" only: pieces of the Euler segment, each with a gradient box
+    chunk: int = 512  # cells per batched interval pass (small: the arrays stay in cache)
 
 
 def certify_settings(base: CertifySettings | None = None, **overrides: Any) -> CertifySettings:
@@ -117,12 +144,16 @@ def certify_settings(base: CertifySettings | None = None, **overrides: Any) -> C
     checks = [
         (s.cell_size is None or s.cell_size > 0, f"cell_size must be > 0 m, got {s.cell_size}"),
         (0 <= s.depth <= 16, f"depth must be in [0, 16], got {s.depth}"),
+        (0 <= s.boundary_depth <= 8, f"boundary_depth must be in [0, 8]: {s.boundary_depth}"),
+        (s.reach_depth is None or s.reach_depth >= 0, "reach_depth must be >= 0 or None"),
         (s.max_cells >= 1, f"max_cells must be >= 1, got {s.max_cells}"),
+        (s.time_budget is None or s.time_budget > 0, "time_budget must be > 0 s or None"),
         (s.dt is None or s.dt > 0, f"dt must be > 0 s, got {s.dt}"),
         (s.epsilon is None or 0 <= s.epsilon < 1, f"epsilon must be in [0, 1): {s.epsilon}"),
         (s.goal_radius is None or s.goal_radius >= 0, "goal_radius must be >= 0 m"),
         (s.chunk >= 1, f"chunk must be >= 1, got {s.chunk}"),
         (s.pieces >= 1, f"pieces must be >= 1, got {s.pieces}"),
+        (s.bound in BOUNDS, f"bound must be one of {BOUNDS}, got {s.bound!r}"),
     ]
     for ok, msg in checks:
         if not ok:
@@ -204,6 +235,156 @@ def interval_network(
     return phi_lo, phi_hi, g_lo, g_hi
 
 
+def _add(a_lo: Any, a_hi: Any, b_lo: Any, b_hi: Any) -> tuple[Any, Any]:
+    """Interval of a + b, rounded outwards."""
+    lo, hi = a_lo + b_lo, a_hi + b_hi
+    return lo - ROUNDING * (np.abs(a_lo) + np.abs(b_lo)), hi + ROUNDING * (
+        np.abs(a_hi) + np.abs(b_hi)
+    )
+
+
+def _square(lo: Any, hi: Any) -> tuple[Any, Any]:
+    """Interval of a² for a ∈ [lo, hi], rounded outwards."""
+    sq_lo = np.where((lo <= 0) & (hi >= 0), 0.0, np.minimum(lo * lo, hi * hi))
+    sq_hi = np.maximum(lo * lo, hi * hi)
+    return sq_lo * (1 - ROUNDING), sq_hi * (1 + ROUNDING)
+
+
+def _tanh_second(t_lo: Any, t_hi: Any) -> tuple[Any, Any]:
+    """Interval of tanh''(z) = 2t³ − 2t (t = tanh z) over t ∈ [t_lo, t_hi] ⊆ [−1, 1].
+
+    The cubic's extrema are at the endpoints and at t = ±1/√3 where they lie inside."""
+    q_lo = 2.0 * t_lo * (t_lo * t_lo - 1.0)
+    q_hi = 2.0 * t_hi * (t_hi * t_hi - 1.0)
+    lo, hi = np.minimum(q_lo, q_hi), np.maximum(q_lo, q_hi)
+    a = 1.0 / math.sqrt(3.0)
+    at_pos = (t_lo <= a) & (t_hi >= a)  # minimum −4/(3√3) at t = 1/√3
+    at_neg = (t_lo <= -a) & (t_hi >= -a)  # maximum +4/(3√3) at t = −1/√3
+    ext = 4.0 / (3.0 * math.sqrt(3.0))
+    lo = np.where(at_pos, -ext, lo)
+    hi = np.where(at_neg, ext, hi)
+    return lo - 1e-14, hi + 1e-14
+
+
+def _interval_matmul(lo: FloatArray, hi: FloatArray, w: FloatArray) -> tuple[Any, Any]:
+    """Interval of a W for a ∈ [lo, hi] (..., n) and W (n, m): (..., m), widened."""
+    c = 0.5 * (lo + hi)
+    r = np.maximum(hi - c, c - lo)
+    n = w.shape[0]
+    yc, yr = _affine(c.reshape(-1, n), r.reshape(-1, n), w, np.zeros(w.shape[1]))
+    shape = (*lo.shape[:-1], w.shape[1])
+    return (yc - yr).reshape(shape), (yc + yr).reshape(shape)
+
+
+def _pairs(d: int) -> list[tuple[int, int]]:
+    """The index pairs (i, j), i ≤ j, of a symmetric d × d matrix, row by row."""
+    return [(i, j) for i in range(d) for j in range(i, d)]
+
+
+def _mr_affine(c: FloatArray, r: FloatArray, w: FloatArray, aw: FloatArray, colsum: FloatArray):
+    """Midpoint-radius image of [c ± r] (..., n) under x ↦ x W (W (n, m), |W| = aw): (c W,
+    r |W| + rounding). The float error of the products and sums is below n·2⁻⁵³ of
+    |c||W| ≤ max|c|·Σ_k|W_k·|, covered by ROUNDING relative."""
+    n = w.shape[0]
+    shape = (*c.shape[:-1], w.shape[1])
+    c2 = c.reshape(-1, n)
+    r2 = r.reshape(-1, n)
+    yc = c2 @ w
+    yr = r2 @ aw
+    yr += ROUNDING * (np.abs(c2).max(axis=1, keepdims=True) * colsum + yr) + 1e-300
+    return yc.reshape(shape), yr.reshape(shape)
+
+
+def interval_network_hessian(
+    layers: list[tuple[FloatArray, FloatArray]], u_lo: FloatArray, u_hi: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Sound bounds of φ (B,), ∂φ/∂u (B, d) and ∂²φ/∂u² (B, d, d) over boxes [u_lo, u_hi].
+
+    Forward-mode propagation in midpoint-radius interval arithmetic: with z_k = h_{k−1} W_k +
+    b_k and h_k = tanh(z_k), ∂h_k/∂u_i = (1 − h_k²) ∂z_k/∂u_i and ∂²h_k/∂u_i∂u_j =
+    (1 − h_k²) ∂²z_k/∂u_i∂u_j + tanh''(z_k) (∂z_k/∂u_i)(∂z_k/∂u_j), tanh'' = 2h³ − 2h. The
+    intervals of 1 − h² and tanh'' come from the IBP interval of h (monotone tanh, the
+    cubic's extrema at ±1/√3); products use [a ± α][b ± β] ⊆ [ab ± (|a|β + α|b| + αβ)]; the
+    first layer's derivatives are exact (∂z_1/∂u = W_1, ∂²z_1/∂u² = 0). Float rounding is
+    covered by widening every radius by ROUNDING·(|c| + r) once per layer (a few operations
+    per entry, each off by at most 2⁻⁵³ relative) and the affine maps as in
+    :func:`_mr_affine`. Returns (φ_lo, φ_hi, ∂φ_lo, ∂φ_hi, ∂²φ_lo, ∂²φ_hi).
+    """
+    n_box, d = u_lo.shape
+    pairs = _pairs(d)
+    pi = np.array([i for i, _ in pairs])
+    pj = np.array([j for _, j in pairs])
+    hc = 0.5 * (u_lo + u_hi)
+    hr = np.maximum(u_hi - hc, hc - u_lo)
+    jc = jr = tc = tr = np.zeros(0)
+    for k, (w, b) in enumerate(layers[:-1]):
+        aw = np.abs(w)
+        colsum = aw.sum(axis=0)
+        zc, zr = _mr_affine(hc, hr, w, aw, colsum)
+        zc += b
+        zr += ROUNDING * np.abs(b)
+        t_lo = np.tanh(zc - zr) - _TANH_PAD
+        t_hi = np.tanh(zc + zr) + _TANH_PAD
+        np.clip(t_lo, -1.0, 1.0, out=t_lo)
+        np.clip(t_hi, -1.0, 1.0, out=t_hi)
+        sq_lo, sq_hi = _square(t_lo, t_hi)
+        s_lo = np.clip(1.0 - sq_hi - _TANH_PAD, 0.0, 1.0)  # tanh'(z) = 1 − h² ≥ 0
+        s_hi = np.clip(1.0 - sq_lo + _TANH_PAD, 0.0, 1.0)
+        sc = (0.5 * (s_lo + s_hi))[:, None, :]
+        sr = (0.5 * (s_hi - s_lo))[:, None, :] * (1 + ROUNDING) + 1e-300
+        q_lo, q_hi = _tanh_second(t_lo, t_hi)
+        qc = (0.5 * (q_lo + q_hi))[:, None, :]
+        qr = (0.5 * (q_hi - q_lo))[:, None, :] * (1 + ROUNDING) + 1e-300
+        if k == 0:
+            # ∂z_1/∂u_i = W_1[i] exactly; ∂²z_1 = 0: ∂²h = tanh'' W_i W_j.
+            jzc = w[None]  # (1, d, n)
+            new_jc = sc * jzc
+            new_jr = sr * aw[None]
+            m = (w[pi] * w[pj])[None]  # (1, p, n)
+            new_tc = qc * m
+            new_tr = qr * np.abs(m)
+        else:
+            jzc, jzr = _mr_affine(jc, jr, w, aw, colsum)  # (B, d, n)
+            tzc, tzr = _mr_affine(tc, tr, w, aw, colsum)  # (B, p, n)
+            new_jc = sc * jzc
+            new_jr = sc * jzr + sr * (np.abs(jzc) + jzr)
+            ac, bc = jzc[:, pi], jzc[:, pj]
+            ar, br = jzr[:, pi], jzr[:, pj]
+            mc = ac * bc
+            mr = np.abs(ac) * br + ar * (np.abs(bc) + br)
+            new_tc = sc * tzc + qc * mc
+            new_tr = sc * tzr + sr * (np.abs(tzc) + tzr) + np.abs(qc) * mr + qr * (np.abs(mc) + mr)
+        jc, tc = new_jc, new_tc
+        jr = new_jr + ROUNDING * (np.abs(new_jc) + new_jr)
+        tr = new_tr + ROUNDING * (np.abs(new_tc) + new_tr)
+        jc = np.broadcast_to(jc, (n_box, d, w.shape[1]))
+        jr = np.broadcast_to(jr, (n_box, d, w.shape[1]))
+        tc = np.broadcast_to(tc, (n_box, len(pairs), w.shape[1]))
+        tr = np.broadcast_to(tr, (n_box, len(pairs), w.shape[1]))
+        hc = 0.5 * (t_lo + t_hi)
+        hr = np.maximum(t_hi - hc, hc - t_lo)
+    w_out, b_out = layers[-1]
+    aw = np.abs(w_out)
+    colsum = aw.sum(axis=0)
+    yc, yr = _mr_affine(hc, hr, w_out, aw, colsum)
+    yc += b_out
+    yr += ROUNDING * np.abs(b_out)
+    gc, gr = _mr_affine(jc, jr, w_out, aw, colsum)  # (B, d, 1)
+    hess_c, hess_r = _mr_affine(tc, tr, w_out, aw, colsum)  # (B, p, 1)
+    hess_lo, hess_hi = np.empty((n_box, d, d)), np.empty((n_box, d, d))
+    for p, (i, j) in enumerate(pairs):
+        hess_lo[:, i, j] = hess_lo[:, j, i] = hess_c[:, p, 0] - hess_r[:, p, 0]
+        hess_hi[:, i, j] = hess_hi[:, j, i] = hess_c[:, p, 0] + hess_r[:, p, 0]
+    return (
+        (yc - yr)[:, 0],
+        (yc + yr)[:, 0],
+        gc[..., 0] - gr[..., 0],
+        gc[..., 0] + gr[..., 0],
+        hess_lo,
+        hess_hi,
+    )
+
+
 def _norm_bounds(lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
     """min and max of ‖u‖ (B,) over boxes [lo, hi] (B, d), rounded outwards."""
     near = np.clip(0.0, lo, hi)
@@ -246,10 +427,19 @@ class ValueBounds:
     g_hi: FloatArray
 
 
+@dataclass
+class SecondOrderBounds(ValueBounds):
+    """:class:`ValueBounds` plus bounds of the Hessian ∇²V (B, d, d) in 1/m² over the boxes
+    (NaN where a box holds the goal)."""
+
+    h_lo: FloatArray
+    h_hi: FloatArray
+
+
 class IntervalLyapunov:
     """Sound interval bounds of V and ∇V of a :class:`LyapunovNet` over boxes in x (m)."""
 
-    def __init__(self, policy: LyapunovPolicy, chunk: int = 4096) -> None:
+    def __init__(self, policy: LyapunovPolicy, chunk: int = 512) -> None:
         self.layers = policy.net.layers()
         self.goal = np.asarray(policy.goal, dtype=np.float64)
         self.scale = float(policy.scale)
@@ -290,6 +480,50 @@ class IntervalLyapunov:
                 g_lo[i:j][away] = a - ROUNDING * np.abs(a) - 1e-300
                 g_hi[i:j][away] = b + ROUNDING * np.abs(b) + 1e-300
         return ValueBounds(v_lo, v_hi, g_lo, g_hi)
+
+    def second_order(self, x_lo: FloatArray, x_hi: FloatArray) -> SecondOrderBounds:
+        """Bounds of V (B,), ∇V (B, d) 1/m and ∇²V (B, d, d) 1/m² over boxes (B, d) m.
+
+        φ's derivatives from :func:`interval_network_hessian`; the norm term ‖u‖ has gradient
+        û = u/‖u‖ and Hessian (I − ûûᵀ)/‖u‖, bounded with :func:`_unit_bounds` and
+        1/‖u‖ ∈ [1/‖u‖_max, 1/‖u‖_min]; x-derivatives are u-derivatives over s and s². Where a
+        box holds the goal the derivative bounds are NaN.
+        """
+        n, d = x_lo.shape
+        v_lo, v_hi = np.empty(n), np.empty(n)
+        g_lo, g_hi = np.full((n, d), np.nan), np.full((n, d), np.nan)
+        h_lo, h_hi = np.full((n, d, d), np.nan), np.full((n, d, d), np.nan)
+        eye = np.eye(d, dtype=bool)
+        for i in range(0, n, self.chunk):
+            j = min(i + self.chunk, n)
+            u_lo, u_hi = self._u_box(x_lo[i:j], x_hi[i:j])
+            p_lo, p_hi, d_lo, d_hi, t_lo, t_hi = interval_network_hessian(self.layers, u_lo, u_hi)
+            r_lo, r_hi = _norm_bounds(u_lo, u_hi)
+            lo = p_lo - self.phi0[1] + r_lo
+            hi = p_hi - self.phi0[0] + r_hi
+            v_lo[i:j] = lo - ROUNDING * np.abs(lo)
+            v_hi[i:j] = hi + ROUNDING * np.abs(hi)
+            away = r_lo > 0
+            if not away.any():
+                continue
+            e_lo, e_hi = _unit_bounds(u_lo[away], u_hi[away])  # û (m, d)
+            a, b = _add(d_lo[away], d_hi[away], e_lo, e_hi)
+            g_lo[i:j][away] = a / self.scale - ROUNDING * np.abs(a) / self.scale
+            g_hi[i:j][away] = b / self.scale + ROUNDING * np.abs(b) / self.scale
+            # (I − ûûᵀ): 1 − û_i² on the diagonal (in [0, 1]), −û_i û_j off it.
+            o_lo, o_hi = _product(e_lo[:, :, None], e_hi[:, :, None], e_lo[:, None], e_hi[:, None])
+            sq_lo, sq_hi = _square(e_lo, e_hi)
+            o_lo[:, eye], o_hi[:, eye] = sq_lo, sq_hi
+            m_lo = np.where(eye, np.clip(1.0 - o_hi, 0.0, 1.0), -o_hi)
+            m_hi = np.where(eye, np.clip(1.0 - o_lo, 0.0, 1.0), -o_lo)
+            inv_lo = (1.0 / r_hi[away] * (1 - 1e-15))[:, None, None]
+            inv_hi = (1.0 / r_lo[away] * (1 + 1e-15))[:, None, None]
+            n_lo, n_hi = _product(m_lo, m_hi, inv_lo, inv_hi)
+            a, b = _add(t_lo[away], t_hi[away], n_lo, n_hi)
+            s2 = self.scale * self.scale
+            h_lo[i:j][away] = a / s2 - ROUNDING * np.abs(a) / s2
+            h_hi[i:j][away] = b / s2 + ROUNDING * np.abs(b) / s2
+        return SecondOrderBounds(v_lo, v_hi, g_lo, g_hi, h_lo, h_hi)
 
     def value_bounds(self, x_lo: FloatArray, x_hi: FloatArray) -> ValueBounds:
         """Bounds of V (B,) over boxes (the tighter of IBP and the mean-value form) and of ∇V
@@ -364,6 +598,14 @@ class Certificate:
         return self.area_by_status()["certified"] / free if free > 0 else 0.0
 
     @property
+    def certified_fraction_lower(self) -> float:
+        """Certified volume / volume not proven blocked: a sound lower bound of the certified
+        share of the true free set {sd ≥ d_safe} (boundary leaves count as free)."""
+        a = self.area_by_status()
+        total = self.free_area + a["boundary"]
+        return a["certified"] / total if total > 0 else 0.0
+
+    @property
     def region_of_attraction_area(self) -> float:
         """Volume of the certified leaves whose upper bound of V is below ``rho`` (a lower
         bound of the volume of the certified region of attraction)."""
@@ -379,6 +621,7 @@ class Certificate:
             "areas": self.area_by_status(),
             "free_area": free,
             "certified_fraction": self.certified_fraction,
+            "certified_fraction_lower": self.certified_fraction_lower,
             "rho": self.rho,
             "rho_sublevel": self.rho_sublevel,
             "region_of_attraction_area": self.region_of_attraction_area,
@@ -507,6 +750,171 @@ def _decrease_bound(
     return np.where(np.isfinite(bound), bound, np.inf)
 
 
+def _quadratic_range(h_lo: FloatArray, h_hi: FloatArray, r: FloatArray) -> tuple[Any, Any]:
+    """Bounds (B,) of δᵀHδ over H ∈ [h_lo, h_hi] (B, d, d) symmetric and |δ_i| ≤ r_i (B, d).
+
+    δ_i² ∈ [0, r_i²] and δ_iδ_j ∈ [−r_i r_j, r_i r_j], term by term, rounded outwards."""
+    d = r.shape[1]
+    eye = np.eye(d, dtype=bool)
+    rr = r[:, :, None] * r[:, None, :]  # (B, d, d)
+    hmax = np.maximum(np.abs(h_lo), np.abs(h_hi))
+    hi = np.where(eye, np.maximum(h_hi, 0.0), hmax) * rr
+    lo = np.where(eye, np.minimum(h_lo, 0.0), -hmax) * rr
+    q_hi, q_lo = hi.sum(axis=(1, 2)), lo.sum(axis=(1, 2))
+    return q_lo - 1e-12 * np.abs(lo).sum(axis=(1, 2)), q_hi + 1e-12 * hi.sum(axis=(1, 2))
+
+
+def _step_curvature(
+    h_lo: FloatArray, h_hi: FloatArray, d_lo: FloatArray, d_hi: FloatArray, length: FloatArray
+) -> FloatArray:
+    """Upper bound (B,) of ΔᵀHΔ over H ∈ [h_lo, h_hi] (B, d, d) and Δ ∈ [d_lo, d_hi] (B, d)
+    with ‖Δ‖ ≤ ``length`` (B,): the smaller of the term-by-term interval bound and the
+    Gershgorin bound of λ_max(H)⁺·length²."""
+    d = d_lo.shape[1]
+    total = np.zeros(len(d_lo))
+    for i in range(d):
+        for j in range(d):
+            if i == j:
+                m_lo, m_hi = _square(d_lo[:, i], d_hi[:, i])
+            else:
+                m_lo, m_hi = _product(d_lo[:, i], d_hi[:, i], d_lo[:, j], d_hi[:, j])
+            _, p_hi = _product(h_lo[:, i, j], h_hi[:, i, j], m_lo, m_hi)
+            total = total + p_hi
+    total = total + 1e-12 * np.abs(total)
+    eye = np.eye(d, dtype=bool)
+    off = np.where(eye, 0.0, np.maximum(np.abs(h_lo), np.abs(h_hi))).sum(axis=2)
+    lam = np.maximum(np.diagonal(h_hi, axis1=1, axis2=2) + off, 0.0).max(axis=1)
+    gersh = lam * length * length * (1 + 1e-12)
+    return np.asarray(np.minimum(total, gersh))
+
+
+@dataclass
+class _CellBounds:
+    """Per cell: V bounds (B,), the decrease bound (B,) (+inf: not proven), the step box."""
+
+    v_lo: FloatArray
+    v_hi: FloatArray
+    decrease: FloatArray
+    step_lo: FloatArray
+    step_hi: FloatArray
+
+
+def _taylor_value(
+    ivl: IntervalLyapunov, x_lo: FloatArray, x_hi: FloatArray
+) -> tuple[NDArray[np.bool_], FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Second-order bounds of V (B,) and ∇V (B, d) over cells [x_lo, x_hi] (B, d) m.
+
+    ∇V(x) ∈ [∇V(c) ± |H_C|_max r] ∩ IBP(∇V, C) componentwise (mean-value theorem, H_C ∋ ∇²V
+    over the cell, c the centre, r the half widths); V(x) ∈ V(c) ± Σ|∇V(c)|r + ½[min, max]
+    δᵀH_Cδ (Taylor with the Lagrange remainder), intersected with the IBP bound and the
+    mean-value bound V(c) ± Σ max|∇V| r. Returns (ok, V_lo, V_hi, ∇V_lo, ∇V_hi); where the
+    cell holds the goal (``ok`` False) only the IBP bound of V holds and ∇V is NaN.
+    """
+    c = 0.5 * (x_lo + x_hi)
+    r = np.maximum(x_hi - c, c - x_lo)
+    cell = ivl.second_order(x_lo, x_hi)
+    pt = ivl.bounds(c, c, gradient=True)
+    ok = np.all(np.isfinite(cell.g_lo) & np.isfinite(pt.g_lo), axis=1)
+    g_lo, g_hi = cell.g_lo.copy(), cell.g_hi.copy()
+    v_lo, v_hi = cell.v_lo.copy(), cell.v_hi.copy()
+    if ok.any():
+        h_lo, h_hi = cell.h_lo[ok], cell.h_hi[ok]
+        hmax = np.maximum(np.abs(h_lo), np.abs(h_hi))
+        ro = r[ok]
+        spread = np.einsum("nij,nj->ni", hmax, ro) * (1 + 1e-12)
+        g_lo[ok] = np.maximum(g_lo[ok], pt.g_lo[ok] - spread)
+        g_hi[ok] = np.minimum(g_hi[ok], pt.g_hi[ok] + spread)
+        gc = np.maximum(np.abs(pt.g_lo[ok]), np.abs(pt.g_hi[ok]))
+        lin = np.einsum("ij,ij->i", gc, ro) * (1 + 1e-12)
+        q_lo, q_hi = _quadratic_range(h_lo, h_hi, ro)
+        t_lo = pt.v_lo[ok] - lin + 0.5 * q_lo
+        t_hi = pt.v_hi[ok] + lin + 0.5 * q_hi
+        gm = np.maximum(np.abs(g_lo[ok]), np.abs(g_hi[ok]))
+        mv = np.einsum("ij,ij->i", gm, ro) * (1 + 1e-12)
+        pad = 1e-12 * (np.abs(pt.v_lo[ok]) + lin + np.abs(q_lo) + np.abs(q_hi) + mv)
+        v_lo[ok] = np.maximum(v_lo[ok], np.maximum(t_lo, pt.v_lo[ok] - mv) - pad)
+        v_hi[ok] = np.minimum(v_hi[ok], np.minimum(t_hi, pt.v_hi[ok] + mv) + pad)
+    return ok, v_lo, v_hi, g_lo, g_hi
+
+
+def _taylor_cells(
+    ivl: IntervalLyapunov,
+    policy: LyapunovPolicy,
+    x_lo: FloatArray,
+    x_hi: FloatArray,
+    dt: float,
+    eps: float,
+) -> _CellBounds:
+    """Second-order (Taylor-form) bounds over cells [x_lo, x_hi] (B, d) m.
+
+    With c the centre, r the half widths, H_C ∋ ∇²V over the cell and H_S ∋ ∇²V over the
+    hull S of the cell and its Euler segments (both :meth:`IntervalLyapunov.second_order`):
+
+    * ∇V(x) ∈ [∇V(c) ± |H_C|_max r] ∩ IBP(∇V, C) (the mean-value form, componentwise);
+    * V(x) ∈ V(c) ± Σ|∇V(c)|r + ½[min, max] δᵀH_Cδ, intersected with the IBP and the
+      mean-value bounds of V;
+    * along x' = x + Δ(x), Δ = −dt σ(x) ∇V(x)/‖∇V(x)‖ (σ the effective speed, velocity limit
+      included), Taylor's theorem with the Lagrange remainder on the segment gives
+      V(x') = V(x) − dt σ(x) ‖∇V(x)‖ + ½ ΔᵀH(ξ)Δ, ξ ∈ S, hence
+
+          V(x') − (1 − ε)V(x) ≤ −dt σ_min min_C ‖∇V‖ + ½ max_{H ∈ H_S, Δ} ΔᵀHΔ + ε V_max.
+
+    The first-order term is exact in the direction (∇V(x)·Δ(x) = −dt σ ‖∇V(x)‖ at the same
+    x), so no dependency between the gradient box and the direction box is lost, and the
+    only interval over the (larger) segment hull is multiplied by (dt σ)². +inf where S holds
+    the goal or (P) fails.
+    """
+    n = len(x_lo)
+    ok, v_lo, v_hi, g_lo, g_hi = _taylor_value(ivl, x_lo, x_hi)
+    step = _step_bounds(policy, x_lo, x_hi, g_lo, g_hi, dt)
+    d_lo, d_hi = step[0], step[1]
+    s_lo, s_hi = _speed_bounds(policy, x_lo, x_hi)
+    n_min = np.where(ok, _norm_bounds(np.nan_to_num(g_lo), np.nan_to_num(g_hi))[0], 0.0)
+    first = -dt * s_lo * n_min * (1 - 1e-12)
+    slack = eps * v_hi * (1 + 1e-12)
+    decrease = np.full(n, np.inf)
+    todo = np.flatnonzero(ok & (v_lo > 0) & (first + slack < 0))
+    if len(todo):
+        s_lo_box = x_lo[todo] + np.minimum(d_lo[todo], 0.0)
+        s_hi_box = x_hi[todo] + np.maximum(d_hi[todo], 0.0)
+        seg = ivl.second_order(s_lo_box, s_hi_box)
+        length = dt * s_hi[todo]
+        curv = _step_curvature(seg.h_lo, seg.h_hi, d_lo[todo], d_hi[todo], length)
+        bound = first[todo] + 0.5 * curv + slack[todo]
+        bound += 1e-12 * (np.abs(first[todo]) + np.abs(curv) + slack[todo])
+        decrease[todo] = np.where(np.isfinite(bound), bound, np.inf)
+    return _CellBounds(v_lo, v_hi, decrease, d_lo, d_hi)
+
+
+def _interval_cells(
+    ivl: IntervalLyapunov,
+    policy: LyapunovPolicy,
+    x_lo: FloatArray,
+    x_hi: FloatArray,
+    dt: float,
+    eps: float,
+    pieces: int,
+) -> _CellBounds:
+    """First-order bounds over cells (B, d): IBP and mean-value V, the decrease of
+    :func:`_decrease_bound` on ``pieces`` pieces of the segment (+inf where (P) fails)."""
+    vb = ivl.value_bounds(x_lo, x_hi)
+    step = _step_bounds(policy, x_lo, x_hi, vb.g_lo, vb.g_hi, dt)
+    todo = np.flatnonzero(vb.v_lo > 0)
+    dec = np.full(len(x_lo), np.inf)
+    dec[todo] = _decrease_bound(
+        ivl,
+        policy,
+        x_lo[todo],
+        x_hi[todo],
+        (step[0][todo], step[1][todo], step[2][todo], step[3][todo]),
+        vb.v_hi[todo],
+        dt,
+        eps,
+        pieces,
+    )
+    return _CellBounds(vb.v_lo, vb.v_hi, dec, step[0], step[1])
+
+
 def _point_check(
     policy: LyapunovPolicy, x: FloatArray, dt: float, eps: float
 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
@@ -528,7 +936,7 @@ def certify(
     ``policy`` is a :class:`LyapunovPolicy` (a :class:`ModulatedPolicy` is certified through
     its nominal policy). See the module docstring for the soundness argument, the statuses and
     the certified region of attraction. ``settings``/``overrides``: :class:`CertifySettings`.
-    Raises :class:`CertificateError` for a policy without a network or a 3D grid that is too
+    Raises :class:`CertificateError` for a policy without a network or a base grid that is too
     fine for the region-of-attraction mask.
     """
     t0 = time.perf_counter()
@@ -545,32 +953,42 @@ def certify(
     extent = scene.upper - scene.lower
     base_size = scene.scale / 16.0 if s.cell_size is None else float(s.cell_size)
     n_base = np.maximum(1, np.ceil(extent / base_size - 1e-9)).astype(np.int64)  # (d,)
-    unit = extent / (n_base * 2**s.depth)  # (d,) m, the side of a finest cell
-    finest = n_base * 2**s.depth
-    if int(np.prod(finest)) > 200_000_000:
+    levels = s.depth + s.boundary_depth  # boundary cells split further than the others
+    unit = extent / (n_base * 2**levels)  # (d,) m, the side of a finest (boundary) cell
+    # The region-of-attraction mask: the cells of level ``depth``, or of the deepest level
+    # that keeps it within MASK_CELLS (3D); a coarser mask can only lower ρ.
+    mask_level = s.depth
+    while mask_level > 0 and int(np.prod(n_base * 2**mask_level)) > MASK_CELLS:
+        mask_level -= 1
+    mask_shape = n_base * 2**mask_level
+    if int(np.prod(mask_shape)) > MASK_CELLS:
         raise CertificateError(
-            f"the finest grid {finest.tolist()} is too large; lower depth or raise cell_size"
+            f"the base grid {n_base.tolist()} is too fine for the region-of-attraction mask "
+            f"({MASK_CELLS} cells); raise cell_size"
         )
     ivl = IntervalLyapunov(nominal, s.chunk)
     dsafe = scene.safety_distance
     sd_pad = 1e-9 * scene.scale
 
-    # Cells as integer corners on the finest grid and a level (size 2^(depth − level) units).
+    # Cells as integer corners on the finest grid and a level (size 2^(levels − level) units).
     idx = np.stack(np.meshgrid(*[np.arange(n) for n in n_base], indexing="ij"), -1).reshape(-1, d)
-    idx = idx * 2**s.depth
+    idx = idx * 2**levels
     keys = ("idx", "size", "status", "vlo", "vhi", "rlo", "rhi")
     leaves: dict[str, list[Any]] = {k: [] for k in keys}
     cex_pts: list[FloatArray] = []
     cex_kind: list[NDArray[np.str_]] = []
     evaluated = 0
-    stopped_early = False
+    stopped_early = out_of_time = False
     from tqdm import tqdm
 
-    bar = tqdm(total=s.depth + 1, desc="certify", unit="level", disable=not progress)
-    for level in range(s.depth + 1):
+    reach_depth = s.depth if s.reach_depth is None else min(s.reach_depth, s.depth)
+    inherit = np.zeros(len(idx), dtype=bool)  # the parent was certified
+    inherit_v = np.tile(_NO_V, (len(idx), 1))  # (N, 2): the parent's V bounds
+    bar = tqdm(total=levels + 1, desc="certify", unit="level", disable=not progress)
+    for level in range(levels + 1):
         if idx.size == 0:
             break
-        size = 2 ** (s.depth - level)
+        size = 2 ** (levels - level)
         x_lo = scene.lower + idx * unit
         x_hi = x_lo + size * unit
         n = len(idx)
@@ -580,48 +998,53 @@ def certify(
         sd = scene.min_distance(centre) if scene.obstacles else np.full(n, np.inf)
         free = sd - half_diag - sd_pad >= dsafe
         blocked = sd + half_diag + sd_pad < dsafe
-        _, far = _norm_bounds(x_lo - scene.goal, x_hi - scene.goal)
-        near, _ = _norm_bounds(x_lo - scene.goal, x_hi - scene.goal)
+        near, far = _norm_bounds(x_lo - scene.goal, x_hi - scene.goal)
         in_goal = free & (far <= goal_radius)
-        meets_goal = near <= goal_radius
-        vb = ivl.value_bounds(x_lo, x_hi)
-        v_lo, v_hi = vb.v_lo, vb.v_hi
+        # A child of a certified cell is certified (the proof covered it) and free.
+        free |= inherit
+        in_goal &= ~inherit
         status = np.full(n, UNDECIDED)
         status[blocked] = BLOCKED
         status[~free & ~blocked] = BOUNDARY
         status[in_goal] = GOAL
-        todo = free & ~in_goal & (v_lo > 0)  # (P) holds: try (D)
-        step = _step_bounds(nominal, x_lo, x_hi, vb.g_lo, vb.g_hi, dt)
-        reach_lo, reach_hi = x_lo + step[0], x_hi + step[1]
-        todo_idx = np.flatnonzero(todo)
-        dec = np.full(n, np.inf)
-        dec[todo_idx] = _decrease_bound(
-            ivl,
-            nominal,
-            x_lo[todo_idx],
-            x_hi[todo_idx],
-            tuple(a[todo_idx] for a in step),  # type: ignore[arg-type]
-            v_hi[todo_idx],
-            dt,
-            eps,
-            s.pieces,
-        )
-        status[todo & (dec < 0)] = CERTIFIED
+        v_lo, v_hi = np.full(n, np.nan), np.full(n, np.nan)
+        reach_lo, reach_hi = x_lo.copy(), x_hi.copy()
+        ev = np.flatnonzero(free & ~in_goal)  # the cells whose conditions are decided here
+        if len(ev):
+            cb = _cell_bounds(s.bound, ivl, nominal, x_lo[ev], x_hi[ev], dt, eps, s.pieces)
+            v_lo[ev] = np.maximum(cb.v_lo, inherit_v[ev, 0])
+            v_hi[ev] = np.minimum(cb.v_hi, inherit_v[ev, 1])
+            reach_lo[ev] += cb.step_lo
+            reach_hi[ev] += cb.step_hi
+            status[ev[(cb.v_lo > 0) & (cb.decrease < 0)]] = CERTIFIED
+        status[inherit] = CERTIFIED
         open_ = np.flatnonzero(status == UNDECIDED)
-        far_from_goal = np.linalg.norm(centre[open_] - scene.goal, axis=1) > goal_radius
-        check = open_[far_from_goal]
+        check = open_[np.linalg.norm(centre[open_] - scene.goal, axis=1) > goal_radius]
         nonpos, nodec = _point_check(nominal, centre[check], dt, eps)
-        refuted = nonpos | nodec
-        status[check[refuted]] = REFUTED
-        split = (status == UNDECIDED) | (status == BOUNDARY) | (status == REFUTED)
-        over_budget = evaluated + int(split.sum()) * 2**d > s.max_cells
-        stopped_early = over_budget and level < s.depth
-        last = level == s.depth or over_budget
-        if last:
-            status[(status == UNDECIDED) & meets_goal] = GOAL
-            keep = np.ones(n, dtype=bool)
-        else:
-            keep = ~split
+        status[check[nonpos | nodec]] = REFUTED
+        decided = (status == UNDECIDED) | (status == REFUTED)
+        split = (decided & (level < s.depth)) | ((status == BOUNDARY) & (level < levels))
+        if level < reach_depth:
+            # Certified cells whose reach box leaves the limits or is not proven free are split
+            # too: smaller cells have tighter reach boxes, and ρ depends on what they meet.
+            cert = np.flatnonzero(status == CERTIFIED)
+            r_lo, r_hi = reach_lo[cert], reach_hi[cert]
+            exits = np.any(r_lo < scene.lower, axis=1) | np.any(r_hi > scene.upper, axis=1)
+            if scene.obstacles:
+                r_hd = 0.5 * np.linalg.norm(r_hi - r_lo, axis=1)
+                exits |= scene.min_distance(0.5 * (r_lo + r_hi)) - r_hd - sd_pad < dsafe
+            split[cert[exits]] = True
+        if split.any() and evaluated + int(split.sum()) * 2**d > s.max_cells:
+            split[:] = False
+            stopped_early = True
+        if split.any() and s.time_budget is not None and time.perf_counter() - t0 > s.time_budget:
+            split[:] = False
+            out_of_time = True
+        keep = ~split
+        status[keep & (status == UNDECIDED) & (near <= goal_radius)] = GOAL
+        bare = np.flatnonzero(keep & np.isnan(v_lo))  # leaves without V bounds yet
+        if len(bare):
+            _, v_lo[bare], v_hi[bare], _, _ = _taylor_value(ivl, x_lo[bare], x_hi[bare])
         ref_leaf = keep & (status == REFUTED)
         if ref_leaf.any():
             pos = np.flatnonzero(ref_leaf)
@@ -636,11 +1059,17 @@ def certify(
         leaves["rlo"].append(reach_lo[keep])
         leaves["rhi"].append(reach_hi[keep])
         bar.update(1)
-        if last:
+        if not split.any():
             break
         half = size // 2
         offsets = np.array(list(itertools.product((0, half), repeat=d)))  # (2^d, d)
         idx = (idx[split][:, None, :] + offsets[None]).reshape(-1, d)
+        inherit = np.repeat(status[split] == CERTIFIED, 2**d)
+        inherit_v = np.repeat(
+            np.where(inherit[:: 2**d, None], np.stack([v_lo[split], v_hi[split]], 1), _NO_V),
+            2**d,
+            axis=0,
+        )
     bar.close()
 
     l_idx = np.concatenate(leaves["idx"])
@@ -651,7 +1080,10 @@ def certify(
     reach = (np.concatenate(leaves["rlo"]), np.concatenate(leaves["rhi"]))
     lower = scene.lower + l_idx * unit
     upper = lower + l_size[:, None] * unit
-    rho, rho_sub = _levels(ivl, scene, l_idx, l_size, status, v_lo, reach, unit, finest)
+    factor = 2 ** (levels - mask_level)  # finest units per mask cell
+    m_lo = l_idx // factor
+    m_hi = -(-(l_idx + l_size[:, None]) // factor)  # rounded outwards
+    rho, rho_sub = _levels(ivl, scene, m_lo, m_hi, status, v_lo, reach, mask_shape)
     return Certificate(
         lower=lower,
         upper=upper,
@@ -668,13 +1100,33 @@ def certify(
         elapsed=time.perf_counter() - t0,
         info={
             "condition": "discrete decrease V(x + dt·π(x)) <= (1 − ε)V(x) of the nominal policy",
+            "bound": s.bound,
             "cells_evaluated": evaluated,
             "stopped_at_max_cells": stopped_early,
-            "finest_cell": unit.tolist(),
+            "stopped_at_time_budget": out_of_time,
+            "finest_cell": (unit * 2**s.boundary_depth).tolist(),
+            "finest_boundary_cell": unit.tolist(),
             "base_grid": n_base.tolist(),
+            "mask_grid": mask_shape.tolist(),
             "goal_reach_radius": _goal_reach(lower, upper, status, scene.goal),
         },
     )
+
+
+def _cell_bounds(
+    bound: str,
+    ivl: IntervalLyapunov,
+    policy: LyapunovPolicy,
+    x_lo: FloatArray,
+    x_hi: FloatArray,
+    dt: float,
+    eps: float,
+    pieces: int,
+) -> _CellBounds:
+    """The cell bounds of ``bound`` ("taylor" or "interval") over cells (B, d)."""
+    if bound == "taylor":
+        return _taylor_cells(ivl, policy, x_lo, x_hi, dt, eps)
+    return _interval_cells(ivl, policy, x_lo, x_hi, dt, eps, pieces)
 
 
 def _goal_reach(lower: FloatArray, upper: FloatArray, status: Any, goal: FloatArray) -> float:
@@ -689,29 +1141,32 @@ def _goal_reach(lower: FloatArray, upper: FloatArray, status: Any, goal: FloatAr
 def _levels(
     ivl: IntervalLyapunov,
     scene: Scene,
-    l_idx: NDArray[np.int64],
-    l_size: NDArray[np.int64],
+    m_lo: NDArray[np.int64],
+    m_hi: NDArray[np.int64],
     status: NDArray[np.int64],
     v_lo: FloatArray,
     reach: tuple[FloatArray, FloatArray],
-    unit: FloatArray,
-    finest: NDArray[np.int64],
+    mask_shape: NDArray[np.int64],
 ) -> tuple[float, float]:
-    """(ρ, ρ_sublevel) of the module docstring from the leaves on the finest integer grid.
+    """(ρ, ρ_sublevel) of the module docstring on a mask grid of ``mask_shape`` cells.
 
-    ``reach`` (N, d) ×2: per leaf, a box that holds every successor x + dt·π(x) of the leaf.
+    ``m_lo``/``m_hi`` (N, d): every leaf as the integer range [m_lo, m_hi) of mask cells that
+    covers it; ``reach`` (N, d) ×2: per leaf, a box that holds every successor x + dt·π(x) of
+    the leaf. Both are rounded outwards to whole mask cells, so "a bad leaf meets a reach box"
+    is never missed (it may be reported for boxes that only come close: ρ is then lower).
     """
     cert = status == CERTIFIED
     bad = (status != CERTIFIED) & (status != GOAL)
     rho_sub = float(v_lo[bad].min()) if bad.any() else math.inf
     if not cert.any():
         return 0.0, 0.0
-    d = l_idx.shape[1]
+    d = m_lo.shape[1]
+    unit = (scene.upper - scene.lower) / mask_shape
     r_lo, r_hi = reach[0][cert], reach[1][cert]
-    # Cover of the certified cells' reach boxes on the finest grid (outwards to whole units).
-    lo = np.clip(np.floor((r_lo - scene.lower) / unit).astype(np.int64), 0, finest)
-    hi = np.clip(np.ceil((r_hi - scene.lower) / unit).astype(np.int64), 0, finest)
-    diff = np.zeros(tuple(int(f) + 1 for f in finest), dtype=np.int32)
+    # Cover of the certified cells' reach boxes on the mask grid (outwards to whole cells).
+    lo = np.clip(np.floor((r_lo - scene.lower) / unit).astype(np.int64), 0, mask_shape)
+    hi = np.clip(np.ceil((r_hi - scene.lower) / unit).astype(np.int64), 0, mask_shape)
+    diff = np.zeros(tuple(int(f) + 1 for f in mask_shape), dtype=np.int32)
     for corner in itertools.product((0, 1), repeat=d):
         sign = (-1) ** sum(corner)
         at = tuple(np.where(np.array(corner)[:, None] == 1, hi.T, lo.T))
@@ -719,14 +1174,14 @@ def _levels(
     cover = diff
     for ax in range(d):
         cover = np.cumsum(cover, axis=ax)
-    cover = (cover[tuple(slice(0, int(f)) for f in finest)] > 0).astype(np.int64)
+    cover = (cover[tuple(slice(0, int(f)) for f in mask_shape)] > 0).astype(np.int64)
     # Integral image: does a bad leaf meet the cover?
-    integral = np.zeros(tuple(int(f) + 1 for f in finest), dtype=np.int64)
+    integral = np.zeros(tuple(int(f) + 1 for f in mask_shape), dtype=np.int64)
     integral[tuple(slice(1, None) for _ in range(d))] = cover
     for ax in range(d):
         integral = np.cumsum(integral, axis=ax)
-    b_lo = l_idx[bad]
-    b_hi = l_idx[bad] + l_size[bad, None]
+    b_lo = m_lo[bad]
+    b_hi = m_hi[bad]
     total = np.zeros(len(b_lo), dtype=np.int64)
     for corner in itertools.product((0, 1), repeat=d):
         sign = (-1) ** (d - sum(corner))
@@ -757,12 +1212,15 @@ def _levels(
 
 
 __all__ = [
+    "BOUNDS",
     "STATUSES",
     "Certificate",
     "CertificateError",
     "CertifySettings",
     "IntervalLyapunov",
+    "SecondOrderBounds",
     "certify",
     "certify_settings",
     "interval_network",
+    "interval_network_hessian",
 ]

@@ -46,7 +46,7 @@ class RefineSettings:
     """Settings of :func:`refine` (keyword overrides, unknown keys raise)."""
 
     rounds: int = 5  # maximum falsify → plan → retrain rounds
-    time_budget: float | None = None  # s of wall time (checked between steps); None: no limit
+    time_budget: float | None = None  # s of wall time (between steps, and caps each retraining)
     max_starts: int = 20  # new trajectory optimizations per round (after clustering)
     cluster_step: float | None = None  # m, grid of the clustering; None: the demo grid step / 2
     epochs: int = 300  # retraining epochs per round (from the current weights)
@@ -231,8 +231,18 @@ def refine(
         demos = Demonstrations.from_trajectories(
             trajectories, demos.goal, demos.dt, demos.scene, metadata
         )
+        budget: dict[str, Any] = {}
+        if s.time_budget is not None:
+            # A round's retraining may not run past the refinement's own budget (the
+            # resumed model's settings could carry a longer one, or none).
+            budget["time_budget"] = max(s.time_budget - (time.perf_counter() - t0), 1.0)
         trained = fit_lyapunov(
-            demos, resume_from=current, epochs=s.epochs, seed=s.seed, progress=progress
+            demos,
+            resume_from=current,
+            epochs=s.epochs,
+            seed=s.seed,
+            progress=progress,
+            **budget,
         )
         assert isinstance(trained.policy, LyapunovPolicy)
         current = trained.policy

@@ -46,15 +46,18 @@ METHODS = ("lyapunov", "seds")
 #: small matrix products run faster on one thread than on two contended ones).
 LYAPUNOV_DEFAULTS: dict[str, Any] = {"time_budget": 240.0, "threads": 1}
 #: What the guarantees stage asks of refine() unless told otherwise: a modest budget (two
-#: rounds, 200 retraining epochs each, at most 4 minutes).
+#: rounds, 200 retraining epochs each, at most 4 minutes: the budget also caps each retraining,
+#: which is what stops the rounds on cross, 2,210 training demonstrations).
 REFINE_DEFAULTS: dict[str, Any] = {"rounds": 2, "time_budget": 240.0, "epochs": 200}
 #: Counterexample kinds refinement cannot fix: starts on the limits whose first modulated step
 #: leaves the box by a hair (a property of the modulation, not of V); they do not seed
 #: demonstrations unless ``refine={"kinds": ...}`` says so.
 REFINE_EXCLUDED_KINDS = ("left_limits",)
 #: What the guarantees stage asks of certify() unless told otherwise: the default base grid
-#: (scene.scale / 16) split 6 times (about 1 to 3 minutes on hallway on 2 cores).
-CERTIFY_DEFAULTS: dict[str, Any] = {"depth": 6}
+#: (scene.scale / 16) split 6 times where undecided, 8 times on the obstacles' boundaries
+#: (second-order bounds: 10 to 25 s on hallway or cross on 2 shared cores), and a 3-minute
+#: guard after which no cell is split further (an unknown scene's worst case).
+CERTIFY_DEFAULTS: dict[str, Any] = {"depth": 6, "boundary_depth": 2, "time_budget": 180.0}
 
 
 @dataclass(frozen=True)
@@ -73,13 +76,17 @@ class ReproduceSettings:
     collect: dict[str, Any] = field(default_factory=dict)  # overrides for collect()
     # ModulationSettings overrides; without "influence" the modulation fades out over
     # 10% of the scene size (eq. 15 alone bends the flow far from long obstacles and out of the
-    # workspace: docs/modulation.md). Pass {"influence": None} for the paper's unbounded form.
+    # workspace: docs/modulation.md). Pass {"influence": math.inf} for the paper's unbounded
+    # form, modulation.PAPER for the paper's modulation altogether.
     modulation: dict[str, Any] = field(default_factory=dict)
     field_resolution: int = 150  # grid resolution of the field figures
     guarantees: bool = False  # refine and certify the Lyapunov policy before evaluating it
     refine: dict[str, Any] = field(default_factory=dict)  # refine() overrides (REFINE_DEFAULTS)
     falsify: dict[str, Any] = field(default_factory=dict)  # FalsifySettings of refine's falsifier
     certify: dict[str, Any] = field(default_factory=dict)  # certify() overrides (CERTIFY_DEFAULTS)
+    # with guarantees: roll the refined policy out with avoidance from at least this many
+    # dense free starts (rollout.dense_check); 0 skips it
+    dense_starts: int = 10_000
 
 
 @dataclass
@@ -383,11 +390,12 @@ def _guarantees(
         files.append(out / "certificate.png")
     times["certify_s"] = time.perf_counter() - t
     _say(
-        f"  {100 * cert.certified_fraction:.2f}% of the free area certified, "
+        f"  {100 * cert.certified_fraction:.2f}% of the free cells certified "
+        f"(>= {100 * cert.certified_fraction_lower:.2f}% of the free area), "
         f"rho {cert.rho:.4g}, rho_sublevel {cert.rho_sublevel:.4g}",
         progress,
     )
-    record = {
+    record: dict[str, Any] = {
         "refinement": {
             "status": refined.status,
             "rounds": refined.rounds,
@@ -406,6 +414,7 @@ def _guarantees(
             k: summary[k]
             for k in (
                 "certified_fraction",
+                "certified_fraction_lower",
                 "rho",
                 "rho_sublevel",
                 "region_of_attraction_area",
@@ -422,6 +431,26 @@ def _guarantees(
             "certify": summary["settings"],
         },
     }
+    if s.dense_starts > 0:
+        from .rollout import dense_check
+
+        t = time.perf_counter()
+        # the same avoidance as the evaluation stage of reproduce()
+        modulation = {"influence": 0.1 * scene.scale, **s.modulation}
+        _say(
+            f"dense check: rollouts of the refined lyapunov policy with avoidance from "
+            f">= {s.dense_starts} free starts",
+            progress,
+        )
+        dense = dense_check(refined.policy, scene, n_min=s.dense_starts, modulation=modulation)
+        times["dense_s"] = time.perf_counter() - t
+        record["dense"] = dense.as_dict()
+        record["settings"]["dense_starts"] = s.dense_starts
+        _say(
+            f"  {dense.reached}/{dense.runs} reached, {dense.collided} collided, {dense.stuck} "
+            f"stuck, {dense.left_limits} left the limits ({dense.wall_time:.1f} s)",
+            progress,
+        )
     return refined.policy, record, files
 
 
@@ -624,8 +653,9 @@ def _guarantees_section(g: dict[str, Any]) -> list[str]:
         "reaches the goal cells; {V < ρ_sublevel} within the workspace lies entirely in "
         "certified or goal cells.",
         "",
-        f"- certified: {_pct(cert['certified_fraction'])} of the free area "
-        f"({counts['certified']} certified, {counts['refuted']} refuted, "
+        f"- certified: {_pct(cert['certified_fraction'])} of the free cells (cells proven free; "
+        f"at least {_pct(cert.get('certified_fraction_lower'))} of the free area, counting the "
+        f"boundary cells as free) ({counts['certified']} certified, {counts['refuted']} refuted, "
         f"{counts['undecided']} undecided, {counts['goal']} goal cells; "
         f"{counts['boundary']} boundary and {counts['blocked']} blocked cells are not free)",
         f"- ρ = {_num(cert['rho'], '.4g')}: certified region of attraction covers at least "
@@ -634,6 +664,32 @@ def _guarantees_section(g: dict[str, Any]) -> list[str]:
         f"- {cert['counterexamples']} refuted cell centres (points where V ≤ 0 or V does not "
         f"decrease); certification took {_num(cert['wall_time_s'], '.1f')} s",
     ]
+    dense = g.get("dense")
+    if dense:
+        runs = max(int(dense["runs"]), 1)
+        mod = dense.get("modulation", {})
+        how = [f"{mod.get('basis', '?')} basis"]
+        how.append("escape on" if mod.get("escape") else "no escape (the paper's modulation)")
+        if mod.get("step_bound"):
+            how.append(
+                f"each Euler step bounded (κ = {mod.get('kappa')}) so that it cannot cross into "
+                "an obstacle" + (" or out of the workspace" if mod.get("limits") else "")
+            )
+        elif mod.get("limits"):
+            how.append("steps bounded at the workspace limits only")
+        lines += [
+            "",
+            "Dense check (sampling): the refined policy rolled out with obstacle avoidance as "
+            f"in the evaluation ({'; '.join(how)}; `docs/modulation.md`) from every free point "
+            "of a regular grid.",
+            "",
+            f"- dense check: {dense['runs']} free starts (grid step "
+            f"{_num(dense['step'], '.4g')} m, {dense['steps']} steps of {_num(dense['dt'])} s): "
+            f"reached {dense['reached']} ({_pct(dense['reached'] / runs)}), collided "
+            f"{dense['collided']}, stuck {dense['stuck']}, left the limits "
+            f"{dense['left_limits']}; closest approach {_num(dense['closest'], '.3g')} m; "
+            f"rollouts took {_num(dense['wall_time_s'], '.1f')} s",
+        ]
     return lines
 
 

@@ -13,6 +13,8 @@ from ._types import positive as _positive
 
 #: Exit code of ``falsify`` when counterexamples were found (the report is still written).
 EXIT_FOUND = 1
+#: ``certify.BOUNDS``, spelled out so that building the parser does not import torch.
+CERTIFY_BOUNDS = ("taylor", "interval")
 
 
 def _load(model: str, scene_name: str) -> tuple[Any, Any]:
@@ -52,13 +54,20 @@ def _cmd_certify(args: argparse.Namespace) -> int:
 
     policy, scene = _load(args.model, args.scene)
     cert = certify(
-        policy, scene, depth=args.depth, cell_size=args.cell_size, progress=not args.quiet
+        policy,
+        scene,
+        depth=args.depth,
+        boundary_depth=args.boundary_depth,
+        cell_size=args.cell_size,
+        bound=args.bound,
+        progress=not args.quiet,
     )
     summary = cert.summary()
     counts = ", ".join(f"{k} {v}" for k, v in summary["counts"].items())
     print(
-        f"certify {scene.name}: {100 * summary['certified_fraction']:.3f}% of the free area "
-        f"certified; rho {cert.rho:.6g} (region of attraction "
+        f"certify {scene.name}: {100 * summary['certified_fraction']:.3f}% of the free cells "
+        f"certified (at least {100 * summary['certified_fraction_lower']:.3f}% of the free "
+        f"area, boundary cells counted as free); rho {cert.rho:.6g} (region of attraction "
         f"{100 * summary['region_of_attraction_fraction']:.2f}% of the free area), "
         f"rho_sublevel {cert.rho_sublevel:.6g}; leaves: {counts}; {cert.elapsed:.1f} s"
     )
@@ -149,12 +158,25 @@ def register(sub: Any) -> None:
     p = sub.add_parser(
         "certify",
         help="prove V > 0 and the discrete decrease on cells of the free workspace",
-        description="Interval bound propagation through the network over adaptively refined "
-        "cells; writes certificate.json, certificate_summary.json and certificate.png.",
+        description="Interval bounds of V, its gradient and its Hessian through the network "
+        "(second-order Taylor forms) over adaptively refined cells; writes certificate.json, "
+        "certificate_summary.json and certificate.png.",
     )
     _common(p)
     p.add_argument("-o", "--output", default="certificate", help="output folder")
     p.add_argument("--depth", type=_non_negative_int, default=6, help="splits (default 6)")
+    p.add_argument(
+        "--boundary-depth",
+        type=_non_negative_int,
+        default=2,
+        help="further splits of cells on an obstacle's boundary (default 2)",
+    )
+    p.add_argument(
+        "--bound",
+        choices=CERTIFY_BOUNDS,
+        default="taylor",
+        help="cell bounds: second-order Taylor forms (default) or first-order intervals",
+    )
     p.add_argument("--cell-size", type=_positive(float), help="base cell side, m")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_certify)

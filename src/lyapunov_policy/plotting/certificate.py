@@ -1,5 +1,6 @@
-"""The certificate figure: certified (green), refuted (red), undecided (grey) cells over the
-scene, with the certified level set V = ρ of the region of attraction."""
+"""The certificate figure: certified (green), refuted (red), undecided (grey), goal (blue) and
+obstacle-boundary (orange) cells over the scene, with the certified level set V = ρ of the
+region of attraction."""
 
 from __future__ import annotations
 
@@ -7,14 +8,20 @@ from typing import Any
 
 import numpy as np
 
-from ..certify import CERTIFIED, GOAL, REFUTED, UNDECIDED, Certificate
+from ..certify import BOUNDARY, CERTIFIED, GOAL, REFUTED, UNDECIDED, Certificate
 from ..policy import Policy
 from ..scene import Scene
 from .field import field_grid
 from .scene import draw_scene, new_figure, save_figure
 
-#: Face colours per leaf status (boundary and blocked cells are left blank).
-COLORS = {CERTIFIED: "#4caf50", REFUTED: "#e53935", UNDECIDED: "#9e9e9e", GOAL: "#1e88e5"}
+#: Face colours per leaf status (blocked cells are left blank).
+COLORS = {
+    CERTIFIED: "#4caf50",
+    REFUTED: "#e53935",
+    UNDECIDED: "#9e9e9e",
+    GOAL: "#1e88e5",
+    BOUNDARY: "#fb8c00",
+}
 
 
 def plot_certificate(
@@ -59,7 +66,8 @@ def plot_certificate(
         ax.plot(*certificate.counterexamples.T, "x", color="#b71c1c", ms=3, zorder=5)
     summary = certificate.summary()
     ax.set_title(
-        f"{scene.name}: {100 * summary['certified_fraction']:.2f}% of the free area certified, "
+        f"{scene.name}: {100 * summary['certified_fraction']:.2f}% of the free cells certified "
+        f"(≥ {100 * summary['certified_fraction_lower']:.2f}% of the free area), "
         f"ρ = {certificate.rho:.3g}",
         fontsize=9,
     )
@@ -69,6 +77,7 @@ def plot_certificate(
             Patch(color=COLORS[REFUTED], label="refuted"),
             Patch(color=COLORS[UNDECIDED], label="undecided"),
             Patch(color=COLORS[GOAL], label="goal cells"),
+            Patch(color=COLORS[BOUNDARY], label="obstacle boundary"),
         ],
         loc="upper right",
         fontsize=7,

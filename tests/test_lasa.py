@@ -86,6 +86,30 @@ def test_subsampling_keeps_start_and_goal():
     assert np.all(v[-1] == 0.0)
 
 
+def test_trim_speed_drops_the_pen_down_phase_only():
+    raw = load_lasa("WShape", demos=[3, 5])  # 3: a jump, a stop and a reversal at the start
+    cut = load_lasa("WShape", demos=[3, 5], trim_speed=0.1)
+    assert raw.metadata["trimmed"] == [0, 0] and raw.metadata["trim_speed"] == 0.0
+    first = cut.metadata["trimmed"]
+    assert first[0] > 0 and all(0 <= k <= 100 for k in first)  # within the first 10%
+    assert cut.lengths.tolist() == [1000 - k for k in first]
+    pairs = zip(cut.trajectories(), raw.trajectories(), strict=True)
+    for k, ((p, v), (rp, rv)) in enumerate(pairs):
+        np.testing.assert_array_equal(p, rp[first[k] :])  # a suffix of the recording
+        np.testing.assert_array_equal(v, rv[first[k] :])
+        np.testing.assert_array_equal(p[-1], [0.0, 0.0])
+        speed = np.linalg.norm(rv, axis=1)
+        threshold = 0.1 * np.median(speed[:-1])
+        if first[k]:
+            assert speed[first[k] - 1] < threshold  # the last slow sample of the window is cut
+        assert np.all(speed[first[k] : 100] >= threshold)  # and nothing slow is left in it
+    sub = load_lasa("WShape", demos=[3], subsample=10, trim_speed=0.1)
+    np.testing.assert_array_equal(sub.positions[0], cut.positions[0])
+    for bad in (-0.1, 1.0, float("nan")):
+        with pytest.raises(DatasetError, match="trim_speed"):
+            load_lasa("WShape", demos=[3], trim_speed=bad)
+
+
 def test_every_shape_loads_and_ends_at_the_origin():
     for name in LASA_SHAPES:
         d = load_lasa(name, demos=[1, 7], subsample=50)
@@ -245,6 +269,8 @@ def test_quick_run_writes_parseable_outputs(quick_run):
         6,
         7,
     ]
+    assert data["config"]["settings"]["train_trim_speed"] > 0  # the pen-down phase is trimmed
+    assert data["config"]["method_settings"]["lyapunov"]["guide_points"] > 0
     for method in ("lyapunov", "seds"):
         rows = data["results"][method]
         assert set(rows) == {"Angle", "CShape"}

@@ -31,6 +31,8 @@ from lyapunov_policy.lyapunov import (
     count_violations,
     default_hidden,
     fit_lyapunov,
+    guide_box,
+    guide_field,
     workspace_points,
 )
 from lyapunov_policy.policy import SpeedProfile
@@ -597,3 +599,114 @@ def test_workspace_state_round_trips_and_bad_settings_raise(tmp_path: Path) -> N
         fit_lyapunov(d, workspace_points=8, workspace_box=1.0, **FAST)
     with pytest.raises(TrainingError, match="3-D corners"):
         fit_lyapunov(d, workspace_points=8, workspace_box=((0, 0, 0), (1, 1, 1)), **FAST)
+
+
+# ---------------------------------------------------------------------------------------------
+# The optional guide condition and goal_radius
+# ---------------------------------------------------------------------------------------------
+
+
+def line_demo() -> Demonstrations:
+    """One straight demonstration from (1, 0) to the goal (the origin), 11 points."""
+    pos = np.stack([np.linspace(1.0, 0.0, 11), np.zeros(11)], axis=1)
+    vel = np.vstack([np.diff(pos, axis=0) / 0.1, np.zeros((1, 2))])
+    return Demonstrations.from_trajectories([(pos, vel)], np.zeros(2), 0.1)
+
+
+def test_guide_field_aims_ahead_along_the_nearest_demonstration() -> None:
+    d = line_demo()  # scale s = 1 (the extent), lookahead 0.2: two points ahead
+    s = LyapunovSettings(guide_lookahead=0.2)
+    x = np.array([[0.52, 0.1], [0.7, -0.3], [0.03, 0.02], [2.0, 0.0], [-0.5, 0.0]])
+    g = guide_field(d, x, s)
+    # nearest points 0.5, 0.7, 0 (the goal, its own target), 1, 0: targets 0.3, 0.5, 0, 0.8, 0
+    targets = np.array([[0.3, 0.0], [0.5, 0.0], [0.0, 0.0], [0.8, 0.0], [0.0, 0.0]])
+    expected = (targets - x) / np.linalg.norm(targets - x, axis=1, keepdims=True)
+    np.testing.assert_allclose(g, expected, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(g, axis=1), 1.0)
+    # on the demonstration the guide is its own direction
+    np.testing.assert_allclose(guide_field(d, d.positions[:8], s), [[-1.0, 0.0]] * 8, atol=1e-12)
+    assert np.array_equal(guide_field(d, np.zeros((1, 2)), s), np.zeros((1, 2)))  # at the goal
+    with pytest.raises(ValueError, match="positions"):
+        guide_field(d, np.zeros(3), s)
+
+
+def test_guide_condition_removes_spurious_attractors() -> None:
+    d = arc_demos()
+    lo, hi = _box(d, 0.1)
+    h = 0.01 * float(np.max(hi - lo))
+    common = {"epochs": 300, "seed": 1, **FAST}
+    plain = fit_lyapunov(d, **common)
+    assert _stalled_rollouts(plain.policy, _grid(lo, hi, 15), h) > 0  # local minima of V
+    res = fit_lyapunov(d, guide_points=64, guide_hard=16, guide_pad=0.3, **common)
+    assert res.status in ("converged", "budget")
+    assert res.violations["positivity"] == 0 and res.violations["decrease"] == 0
+    assert _stalled_rollouts(res.policy, _grid(lo, hi, 15), h) == 0
+    # V decreases along the guide nearly everywhere in the box (not across its seams).
+    x = _grid(lo, hi, 60)
+    _, grad = res.policy.kernel.batch(x)
+    assert grad is not None
+    descent = np.sum(-grad * guide_field(d, x, res.policy.settings), axis=1)
+    assert np.mean(descent > 0) > 0.95
+    v = res.policy.value(x)
+    assert np.all(v[np.linalg.norm(x, axis=1) > 1e-6] > 0)  # positive off the data too
+    frac = [r["guide_violation_fraction"] for r in res.history]
+    assert all(0 <= f <= 1 for f in frac) and frac[-1] < frac[0]
+
+
+def test_guide_off_by_default_is_bit_identical(demos) -> None:
+    a = fit_lyapunov(demos, epochs=8, seed=3, **FAST)
+    b = fit_lyapunov(demos, epochs=8, seed=3, guide_points=0, goal_radius=0.0, **FAST)
+    c = fit_lyapunov(demos, epochs=8, seed=3, guide_points=16, guide_hard=4, **FAST)
+    c2 = fit_lyapunov(demos, epochs=8, seed=3, guide_points=16, guide_hard=4, **FAST)
+    wa, wb, wc, wc2 = (r.policy.net.arrays() for r in (a, b, c, c2))
+    assert all(np.array_equal(wa[k], wb[k]) for k in wa)
+    assert "guide_violation_fraction" not in a.history[0]
+    assert "guide_violation_fraction" in c.history[0]
+    assert not all(np.array_equal(wa[k], wc[k]) for k in wa)  # the guide moves the weights
+    assert all(np.array_equal(wc[k], wc2[k]) for k in wc)  # deterministic per seed
+
+
+def test_guide_box_and_bad_guide_settings() -> None:
+    d = arc_demos()
+    lo, hi = guide_box(d, LyapunovSettings(guide_pad=0.5))
+    elo, ehi = _box(d, 0.5)
+    np.testing.assert_allclose(lo, elo)  # the demonstrations end at the goal: it is inside
+    np.testing.assert_allclose(hi, ehi)
+    box = ((-3.0, -2.0), (1.0, 2.0))
+    lo, hi = guide_box(d, LyapunovSettings(guide_box=box))
+    assert lo.tolist() == [-3.0, -2.0] and hi.tolist() == [1.0, 2.0]
+    for bad, match in (
+        ({"guide_points": -1}, "guide_points"),
+        ({"guide_hard": -2}, "guide_hard"),
+        ({"guide_delta": 1.0}, "guide_delta"),
+        ({"guide_weight": -1.0}, "guide_weight"),
+        ({"goal_radius": -0.1}, "goal_radius"),
+        ({"guide_points": 8, "guide_box": ((0.0, 0.0), (1.0, -1.0))}, "lower < upper"),
+        ({"guide_points": 8, "guide_box": 2.0}, "guide_box must be"),
+        ({"guide_points": 8, "guide_box": ((0, 0, 0), (1, 1, 1))}, "3-D corners"),
+    ):
+        with pytest.raises(TrainingError, match=match):
+            fit_lyapunov(d, epochs=1, **bad, **FAST)
+
+
+def overshoot_demo() -> Demonstrations:
+    """A straight demonstration to the goal that overshoots it by 0.03 and comes back."""
+    x = np.concatenate([np.linspace(1.0, 0.02, 50), [-0.01, -0.03, -0.015, 0.0]])
+    pos = np.stack([x, 0.2 * x], axis=1)
+    vel = np.vstack([np.diff(pos, axis=0) / 0.1, np.zeros((1, 2))])
+    return Demonstrations.from_trajectories([(pos, vel)], np.zeros(2), 0.1)
+
+
+def test_goal_radius_exempts_the_overshoot_at_the_goal() -> None:
+    d = overshoot_demo()
+    common = {"epochs": 300, "seed": 0, **FAST}
+    # Moving away from the goal right next to it: no V with its minimum there decreases.
+    plain = fit_lyapunov(d, **common)
+    assert plain.status == "violated" and plain.violations["decrease"] > 0
+    res = fit_lyapunov(d, goal_radius=0.035, **common)
+    assert res.status in ("converged", "budget") and res.violations["decrease"] == 0
+    assert res.info["dropped_at_goal"] == 4  # the pairs that start within 0.035 of the goal
+    assert plain.info["dropped_at_goal"] == 0
+    assert res.violations["pairs"] == plain.violations["pairs"] == 53
+    # count_violations takes the radius from the policy's settings
+    assert count_violations(res.policy, d) == res.violations

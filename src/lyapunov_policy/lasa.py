@@ -24,7 +24,9 @@ farther raises :class:`~lyapunov_policy.errors.DatasetError`.
 
 The benchmark (:func:`run_lasa`, CLI ``lyapunov-policy lasa``) trains each method per shape
 on some demonstrations and measures it on others with the metrics of
-:mod:`lyapunov_policy.metrics`. Time-aligned metrics depend on the speed along the path, so
+:mod:`lyapunov_policy.metrics`. The training demonstrations lose their pen-down phase
+(``trim_speed``, as the SEDS toolbox trims slow samples; the test demonstrations are used as
+recorded). Time-aligned metrics depend on the speed along the path, so
 every method's learned *directions* are rolled out with one speed law per shape fitted to the
 training demonstrations' speeds (:func:`fit_speed_profile`, :class:`RetimedPolicy`);
 :func:`evaluate_lasa_policy` measures any policy the same way.
@@ -177,13 +179,40 @@ def _subsample(pos: FloatArray, dt: float, step: int) -> tuple[FloatArray, Float
     return p, vel
 
 
-def load_lasa(shape: str, demos: Sequence[int] | None = None, subsample: int = 1) -> Demonstrations:
+TRIM_WINDOW = 0.1  # trim_speed looks for the pen-down phase in this first fraction of samples
+
+
+def _trim_start(speed: FloatArray, trim_speed: float) -> int:
+    """First sample to keep (see :func:`load_lasa`, ``trim_speed``) for speeds (n,) mm/s."""
+    if trim_speed <= 0:
+        return 0
+    threshold = trim_speed * float(np.median(speed[:-1]))
+    window = max(1, int(TRIM_WINDOW * len(speed)))
+    slow = np.flatnonzero(speed[:window] < threshold)
+    return int(slow[-1]) + 1 if slow.size else 0
+
+
+def load_lasa(
+    shape: str,
+    demos: Sequence[int] | None = None,
+    subsample: int = 1,
+    trim_speed: float = 0.0,
+) -> Demonstrations:
     """Load a LASA shape as a :class:`Demonstrations` dataset (positions mm, velocities mm/s).
 
     ``shape``: one of :data:`LASA_SHAPES` (case-insensitive). ``demos``: 1-based demonstration
     numbers (1..7) in the order wanted; ``None`` loads all seven. ``subsample``: keep every
     ``subsample``-th sample from the first one, plus the last one (so each demonstration still
     starts at its recorded start and ends at the origin).
+
+    ``trim_speed`` > 0 drops each demonstration's pen-down phase before subsampling, as the
+    SEDS toolbox's ``preprocess_demos`` trims slow samples: every sample up to the last one,
+    within the first :data:`TRIM_WINDOW` of the samples, whose stored speed is below
+    ``trim_speed`` × the demonstration's median speed. Many LASA recordings start at rest or
+    with a jump, a stop and a reversal; no Lyapunov function decreases along a path that
+    retraces itself, and a near-zero step asks for an arbitrarily steep V. 0 (the default)
+    keeps the recorded data; ``metadata["trimmed"]`` counts the dropped samples per
+    demonstration.
 
     With ``subsample=1`` positions and velocities are the stored data (the velocity is the
     dataset's forward difference, 0 at the end). With ``subsample=s > 1`` the velocity of each
@@ -201,6 +230,8 @@ def load_lasa(shape: str, demos: Sequence[int] | None = None, subsample: int = 1
     step = int(subsample)
     if step < 1:
         raise DatasetError(f"subsample must be a positive integer, got {subsample}")
+    if not (math.isfinite(trim_speed) and 0 <= trim_speed < 1):
+        raise DatasetError(f"trim_speed must be in [0, 1) (× the median speed), got {trim_speed}")
     module = _dataset_module()
     try:
         data = getattr(module.DataSet, name)
@@ -210,6 +241,7 @@ def load_lasa(shape: str, demos: Sequence[int] | None = None, subsample: int = 1
         raise DatasetError(f"LASA shape {name!r} has {len(data.demos)} demonstrations, not 7")
     trajectories: list[tuple[FloatArray, FloatArray]] = []
     dts: list[float] = []
+    trimmed: list[int] = []
     for k in numbers:
         raw = data.demos[k - 1]
         pos = np.asarray(raw.pos, dtype=np.float64).T  # (1000, 2) mm
@@ -225,10 +257,12 @@ def load_lasa(shape: str, demos: Sequence[int] | None = None, subsample: int = 1
             )
         pos = pos.copy()
         pos[-1] = 0.0  # snap the end onto the goal
-        if step == 1:
-            vel = np.asarray(raw.vel, dtype=np.float64).T.copy()  # (1000, 2) mm/s
-            vel[-1] = 0.0
-        else:
+        vel = np.asarray(raw.vel, dtype=np.float64).T.copy()  # (1000, 2) mm/s
+        vel[-1] = 0.0
+        first = _trim_start(np.linalg.norm(vel, axis=1), trim_speed)
+        pos, vel = pos[first:], vel[first:]
+        trimmed.append(first)
+        if step > 1:
             if step >= len(pos):
                 raise DatasetError(
                     f"subsample={step} must be smaller than the {len(pos)} samples of "
@@ -243,6 +277,8 @@ def load_lasa(shape: str, demos: Sequence[int] | None = None, subsample: int = 1
         "demos": list(numbers),
         "dt_per_demo": dts,
         "subsample": step,
+        "trim_speed": float(trim_speed),
+        "trimmed": trimmed,
         "units": "mm",
     }
     return Demonstrations(
@@ -267,6 +303,7 @@ class LasaSettings:
     """Evaluation settings of :func:`run_lasa` (keyword overrides, unknown keys raise)."""
 
     train_subsample: int = 10  # keep every n-th sample of the training demonstrations
+    train_trim_speed: float = 0.1  # training demos: trim the pen-down phase (load_lasa); 0: off
     grid_size: int = 16  # spurious attractors: rollouts from an n × n grid of starts
     grid_pad: float = 0.1  # the grid spans the shape's bounding box grown by this × its extent
     box_pad: float = 0.5  # rollout limits: the box grown by this × its extent (leaving: reported)
@@ -284,6 +321,7 @@ def _lasa_settings(base: LasaSettings | None, overrides: dict[str, Any]) -> Lasa
     s = build_settings(LasaSettings, base, **overrides)
     checks = [
         (s.train_subsample >= 1, f"train_subsample must be >= 1, got {s.train_subsample}"),
+        (0 <= s.train_trim_speed < 1, f"train_trim_speed must be in [0, 1): {s.train_trim_speed}"),
         (s.grid_size >= 2, f"grid_size must be >= 2, got {s.grid_size}"),
         (0 <= s.grid_pad <= s.box_pad, "need 0 <= grid_pad <= box_pad (grid inside the box)"),
         (s.tolerance > 0, f"tolerance must be > 0 mm, got {s.tolerance}"),
@@ -302,19 +340,28 @@ def _lasa_settings(base: LasaSettings | None, overrides: dict[str, Any]) -> Lasa
 
 #: Per-method keyword settings of a full run (passed to :func:`~lyapunov_policy.training.train`).
 #: Lyapunov: the issue's target of <= 1 min per shape and one torch thread (on 2 shared cores two
-#: are much slower). The radial workspace condition (``workspace_points``, set over the
-#: spurious-attractor grid's box by :func:`_train_and_evaluate`) is available through
-#: ``method_settings`` but off by default: it removed many, not all, spurious attractors, and it
-#: made most trainings end with violated demonstration constraints within the time budget
-#: (BENCHMARKS.md, LASA).
+#: are much slower); the guide condition (:func:`~lyapunov_policy.lyapunov.fit_lyapunov`: 256
+#: fresh random workspace points per mini-batch on which V must decrease along a field that
+#: leads onto the nearest demonstration and along it to the goal) removes the local minima of
+#: V away from the data that eq. 13 alone leaves (spurious attractors); ``goal_radius`` = the
+#: benchmark's 1 mm tolerance exempts the last pairs, where recordings overshoot the origin by
+#: a fraction of a millimetre and come back (BENCHMARKS.md, LASA). The older radial condition
+#: (``workspace_points``) stays available through ``method_settings``.
 DEFAULT_METHOD_SETTINGS: dict[str, dict[str, Any]] = {
-    "lyapunov": {"time_budget": 55.0, "threads": 1},
+    "lyapunov": {"time_budget": 55.0, "threads": 1, "guide_points": 256, "goal_radius": 1.0},
     "seds": {},
 }
 #: Quick mode (tests): two shapes, tiny networks and budgets, a coarse grid.
 QUICK_SHAPES = ("Angle", "CShape")
 QUICK_METHOD_SETTINGS: dict[str, dict[str, Any]] = {
-    "lyapunov": {"epochs": 10, "hidden": (32, 32), "threads": 1},
+    "lyapunov": {
+        "epochs": 10,
+        "hidden": (32, 32),
+        "threads": 1,
+        "guide_points": 32,
+        "guide_hard": 8,
+        "goal_radius": 1.0,
+    },
     "seds": {"components": 2, "max_iterations": 10},
 }
 QUICK_SETTINGS: dict[str, Any] = {
@@ -581,7 +628,9 @@ def _train_and_evaluate(
     from .metrics import padded_box
     from .training import train
 
-    train_set = load_lasa(name, train_numbers, subsample=cfg.train_subsample)
+    train_set = load_lasa(
+        name, train_numbers, subsample=cfg.train_subsample, trim_speed=cfg.train_trim_speed
+    )
     settings = dict(method_settings)
     if (
         method == "lyapunov"
@@ -778,14 +827,14 @@ def run_lasa(
     """Train each method on each LASA shape and evaluate it; write the report to ``outdir``.
 
     Per shape and method: train on ``train_demos`` (1-based, subsampled by
-    ``train_subsample``), then roll the learned directions out with a speed profile fitted to
-    the training demonstrations (:func:`fit_speed_profile`, the same for every method) and
-    measure (``docs/metrics.md``): DTW, swept error area and Fréchet distance of the rollout
-    from each test demonstration's first point at that demonstration's own dt (for at most
-    ``test_time_factor`` × its duration) against the demonstration; velocity RMSE and
-    unit-vector MSE at every test demonstration point; spurious attractors among rollouts
-    from a ``grid_size``² grid over the shape's bounding box (all 7 demonstrations) grown by
-    ``grid_pad``; the training time.
+    ``train_subsample``, the pen-down phase trimmed by ``train_trim_speed``), then roll the
+    learned directions out with a speed profile fitted to the training demonstrations
+    (:func:`fit_speed_profile`, the same for every method) and measure (``docs/metrics.md``):
+    DTW, swept error area and Fréchet distance of the rollout from each test demonstration's
+    first point at that demonstration's own dt (for at most ``test_time_factor`` × its
+    duration) against the demonstration; velocity RMSE and unit-vector MSE at every test
+    demonstration point; spurious attractors among rollouts from a ``grid_size``² grid over
+    the shape's bounding box (all 7 demonstrations) grown by ``grid_pad``; the training time.
 
     Writes, each atomically: ``lasa.json`` (every number, rewritten after each shape so an
     interrupted run keeps what it finished, ``"complete": false`` until the end), ``lasa.md``

@@ -30,9 +30,12 @@ Training (:func:`fit_lyapunov`, eq. 13) minimises the direction mismatch
 Σ_n (1 + cos(∇V(x_n), v_n)) subject to V(x_n) > 0 and V(x_{n+1}) ≤ (1 − ε) V(x_n) on every
 consecutive pair of every demonstration, with the constraints handled by an augmented
 Lagrangian (one multiplier per pair and constraint, updated every epoch) — see
-:func:`fit_lyapunov` for the details. Optionally (``workspace_points`` > 0) a radial condition
-on fixed points of the workspace rules out critical points of V away from the data (spurious
-attractors of the policy).
+:func:`fit_lyapunov` for the details. Away from the data eq. 13 says nothing, and V can have
+local minima there (spurious attractors of the policy). Two optional workspace conditions rule
+them out: the guide condition (``guide_points`` > 0: on fresh random points of the workspace,
+V must decrease along a field that leads onto the nearest demonstration and along it to the
+goal) and the older radial condition (``workspace_points`` > 0, fixed points, V increasing
+along rays from the goal, which conflicts with demonstrations that move away from the goal).
 
 Inference runs in hand-written NumPy (:class:`NumpyLyapunov`): a forward and an input-gradient
 pass in float64 with preallocated buffers for a single state (a 1 kHz control loop), and a
@@ -119,25 +122,40 @@ class LyapunovSettings:
     workspace_box: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # (lower, upper) m
     workspace_pad: float = 0.1  # no workspace_box: the data's box grown by this × its extent
     workspace_delta: float = 0.05  # training asks cos(∇V, x − x_g) ≥ δ there (checked: > 0)
+    goal_radius: float = 0.0  # m: pairs that start this close to the goal take no constraint
+    guide_points: int = 0  # guide condition on this many fresh random points per mini-batch; 0: off
+    guide_box: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # (lower, upper) m
+    guide_pad: float = 0.25  # no guide_box: the data's box grown by this × its extent
+    guide_lookahead: float = 0.05  # × s: the guide aims this far ahead of the nearest demo point
+    guide_delta: float = 0.5  # the guide penalty asks cos(−∇V, guide) ≥ δ
+    guide_weight: float = 2.0  # weight of the guide penalty (the direction objective has 1)
+    guide_hard: int = 64  # more guide points per mini-batch, re-drawn from recently violated ones
+    guide_positivity: float = 0.05  # the guide penalty also asks V(x) ≥ this × ‖u‖ there
+
+
+def _checked_box(name: str, box: Any) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """``box`` as a (lower, upper) pair of float tuples, or a TrainingError naming ``name``."""
+    try:
+        lo, hi = (tuple(float(v) for v in corner) for corner in box)
+    except (TypeError, ValueError):
+        raise TrainingError(
+            f"LyapunovSettings: {name} must be (lower, upper) corners, got {box!r}"
+        ) from None
+    if not (len(lo) == len(hi) > 0 and all(math.isfinite(v) for v in (*lo, *hi))):
+        raise TrainingError(f"LyapunovSettings: bad {name} {box!r}")
+    if not all(a < b for a, b in zip(lo, hi, strict=True)):
+        raise TrainingError(f"LyapunovSettings: {name} needs lower < upper: {lo}, {hi}")
+    return lo, hi
 
 
 def _settings_with(base: LyapunovSettings | None, overrides: dict[str, Any]) -> LyapunovSettings:
     s = build_settings(LyapunovSettings, base, **overrides)
     if s.hidden is not None:
         object.__setattr__(s, "hidden", tuple(int(h) for h in s.hidden))
-    if s.workspace_box is not None:
-        try:
-            lo, hi = (tuple(float(v) for v in corner) for corner in s.workspace_box)
-        except (TypeError, ValueError):
-            raise TrainingError(
-                f"LyapunovSettings: workspace_box must be (lower, upper) corners, got "
-                f"{s.workspace_box!r}"
-            ) from None
-        if not (len(lo) == len(hi) > 0 and all(math.isfinite(v) for v in (*lo, *hi))):
-            raise TrainingError(f"LyapunovSettings: bad workspace_box {s.workspace_box!r}")
-        if not all(a < b for a, b in zip(lo, hi, strict=True)):
-            raise TrainingError(f"LyapunovSettings: workspace_box needs lower < upper: {lo}, {hi}")
-        object.__setattr__(s, "workspace_box", (lo, hi))
+    for name in ("workspace_box", "guide_box"):
+        box = getattr(s, name)
+        if box is not None:
+            object.__setattr__(s, name, _checked_box(name, box))
     checks = [
         (s.epochs >= 0, f"epochs must be >= 0, got {s.epochs}"),
         (s.time_budget is None or s.time_budget > 0, "time_budget must be > 0 s or None"),
@@ -157,9 +175,17 @@ def _settings_with(base: LyapunovSettings | None, overrides: dict[str, Any]) -> 
         (s.dtype in ("float32", "float64"), f"dtype must be float32 or float64, got {s.dtype!r}"),
         (s.hidden is None or (len(s.hidden) > 0 and min(s.hidden) > 0), "bad hidden widths"),
         (s.threads is None or s.threads >= 1, "threads must be >= 1 or None"),
+        (math.isfinite(s.goal_radius) and s.goal_radius >= 0, "goal_radius must be >= 0"),
         (s.workspace_points >= 0, f"workspace_points must be >= 0, got {s.workspace_points}"),
         (math.isfinite(s.workspace_pad) and s.workspace_pad >= 0, "workspace_pad must be >= 0"),
         (0 <= s.workspace_delta < 1, f"workspace_delta must be in [0, 1): {s.workspace_delta}"),
+        (s.guide_points >= 0, f"guide_points must be >= 0, got {s.guide_points}"),
+        (s.guide_hard >= 0, f"guide_hard must be >= 0, got {s.guide_hard}"),
+        (math.isfinite(s.guide_pad) and s.guide_pad >= 0, "guide_pad must be >= 0"),
+        (math.isfinite(s.guide_lookahead) and s.guide_lookahead >= 0, "guide_lookahead >= 0"),
+        (-1 < s.guide_delta < 1, f"guide_delta must be in (-1, 1), got {s.guide_delta}"),
+        (math.isfinite(s.guide_weight) and s.guide_weight >= 0, "guide_weight must be >= 0"),
+        (0 <= s.guide_positivity < 1, "guide_positivity must be in [0, 1)"),
     ]
     for ok, msg in checks:
         if not ok:
@@ -786,12 +812,16 @@ def _check_demos(demos: Demonstrations, settings: LyapunovSettings, scale: float
             )
 
 
-def _prepare_pairs(demos: Demonstrations, goal: FloatArray, scale: float) -> _PairData:
+def _prepare_pairs(
+    demos: Demonstrations, goal: FloatArray, scale: float, goal_radius: float = 0.0
+) -> _PairData:
     """Normalise positions and classify the consecutive pairs of every demonstration.
 
     Dropped (and counted): zero-length velocities from the direction term; pairs that start at
-    the goal from both constraints (V = 0 there); pairs with zero displacement from the decrease
-    constraint (V(x) ≤ (1 − ε) V(x) is impossible).
+    the goal (within 1e-9 × s, or within ``goal_radius``, in the units of the data) from both
+    constraints (V = 0 there; inside a small ball demonstrations may overshoot and come back,
+    which no V with its minimum at the goal allows); pairs with zero displacement from the
+    decrease constraint (V(x) ≤ (1 − ε) V(x) is impossible).
     """
     u = (demos.positions - goal) / scale  # (M, d)
     offsets, lengths = demos.offsets, demos.lengths
@@ -807,7 +837,7 @@ def _prepare_pairs(demos: Demonstrations, goal: FloatArray, scale: float) -> _Pa
     direction[direction_mask] = vel[direction_mask] / speed[direction_mask, None]
     radius = np.linalg.norm(u[pair_row], axis=1)
     step = np.linalg.norm(u[pair_row + 1] - u[pair_row], axis=1)
-    positivity_mask = radius > _GOAL_RADIUS
+    positivity_mask = (radius > _GOAL_RADIUS) & (radius * scale > goal_radius)
     decrease_mask = positivity_mask & (step > _GOAL_RADIUS)
     counts = {
         "pairs": int(pair_row.size),
@@ -891,6 +921,91 @@ def workspace_points(demos: Demonstrations, settings: LyapunovSettings) -> Float
     return x[np.linalg.norm(x - demos.goal, axis=1) > _GOAL_RADIUS * scale]
 
 
+def guide_box(demos: Demonstrations, settings: LyapunovSettings) -> tuple[FloatArray, FloatArray]:
+    """Lower and upper corners (d,) m of the box the guide points are drawn from:
+    ``settings.guide_box``, or the box of the demonstrations and the goal grown by
+    ``guide_pad`` × its largest extent on every side."""
+    d = demos.dimension
+    if settings.guide_box is not None:
+        lo = np.asarray(settings.guide_box[0], dtype=np.float64)
+        hi = np.asarray(settings.guide_box[1], dtype=np.float64)
+        if lo.shape != (d,) or hi.shape != (d,):
+            raise TrainingError(
+                f"guide_box has {lo.size}-D corners but the demonstrations are {d}D"
+            )
+        return lo, hi
+    lo = np.minimum(demos.positions.min(axis=0), demos.goal)
+    hi = np.maximum(demos.positions.max(axis=0), demos.goal)
+    pad = settings.guide_pad * max(float(np.max(hi - lo)), _TINY)
+    return lo - pad, hi + pad
+
+
+class _Guide:
+    """The guide field of the workspace condition, in normalised coordinates.
+
+    For a point u, the guide is the unit vector from u to the point ``lookahead`` (normalised
+    arc length) further along the demonstration point nearest to u (capped at the
+    demonstration's end, the goal). Following it from anywhere leads onto a demonstration and
+    along it to the goal, so a V that decreases along it has no local minimum but the goal.
+    """
+
+    def __init__(
+        self, data: _PairData, lower: FloatArray, upper: FloatArray, lookahead: float
+    ) -> None:
+        self.points = data.u  # (M, d)
+        ahead = np.empty(len(data.u), dtype=np.int64)
+        for off, n in zip(data.offsets, data.lengths, strict=True):
+            seg = np.linalg.norm(np.diff(data.u[off : off + n], axis=0), axis=1)
+            arc = np.concatenate([[0.0], np.cumsum(seg)])  # (n,)
+            j = np.searchsorted(arc, arc + lookahead, side="left")
+            ahead[off : off + n] = off + np.minimum(j, n - 1)
+        self.targets = data.u[ahead]  # (M, d) the lookahead point of every demonstration point
+        self.lower, self.upper = lower, upper  # (d,) normalised box
+
+    def directions(self, u: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
+        """Unit guide directions (n, d) at normalised points u (n, d) and a mask (n,) of the
+        points where it is defined (not at their target: there the direction is 0)."""
+        d2 = (
+            np.einsum("ij,ij->i", u, u)[:, None]
+            - 2.0 * u @ self.points.T
+            + np.einsum("ij,ij->i", self.points, self.points)[None, :]
+        )  # (n, M) squared distances
+        target = self.targets[np.argmin(d2, axis=1)] - u  # (n, d)
+        norm = np.linalg.norm(target, axis=1)
+        ok = norm > _GOAL_RADIUS
+        return np.divide(target, norm[:, None], out=np.zeros_like(target), where=ok[:, None]), ok
+
+    def sample(self, rng: np.random.Generator, n: int) -> tuple[FloatArray, FloatArray]:
+        """n uniform points u (n', d) of the box (n' <= n: points at their target dropped) and
+        their unit guide directions (n', d)."""
+        d = self.points.shape[1]
+        u = self.lower + rng.random((n, d)) * (self.upper - self.lower)  # (n, d)
+        g, ok = self.directions(u)
+        return u[ok], g[ok]
+
+
+def guide_field(
+    demos: Demonstrations, x: ArrayLike, settings: LyapunovSettings | None = None
+) -> FloatArray:
+    """The guide directions g(x) (B, d) of the guide condition at positions x (B, d) m.
+
+    g(x) is the unit vector from x to the point ``settings.guide_lookahead`` × s further along
+    the demonstration that holds the demonstration point nearest to x (its end at most; s the
+    normalisation length of :func:`fit_lyapunov`); 0 where x is that point.
+    """
+    s = _settings_with(settings, {})
+    xx = np.asarray(x, dtype=np.float64)
+    if xx.ndim != 2 or xx.shape[1] != demos.dimension:
+        raise ValueError(f"expected positions (B, {demos.dimension}), got {xx.shape}")
+    lo, hi, _ = _extent_box(demos)
+    scale = float(np.max(hi - lo)) or 1.0
+    data = _prepare_pairs(demos, demos.goal, scale)
+    zero = np.zeros(demos.dimension)
+    guide = _Guide(data, zero, zero, s.guide_lookahead)
+    g, _ = guide.directions((xx - demos.goal) / scale)
+    return g
+
+
 def _resolve_device(device: str | torch.device) -> torch.device:
     try:
         dev = torch.device(device)
@@ -952,8 +1067,16 @@ class _Trainer:
         dtype: torch.dtype,
         batch_size: int,
         u_workspace: FloatArray | None = None,
+        guide: _Guide | None = None,
     ) -> None:
         self.net, self.data, self.s, self.dev, self.dtype = net, data, s, dev, dtype
+        self.guide = guide
+        self.guide_bad = 0.0  # fraction of the last epoch's guide points with cos(−∇V, g) <= 0
+        d = data.u.shape[1]
+        cap = max(8 * s.guide_hard, 1)
+        self.hard_u = np.zeros((cap, d))  # ring buffer of guide points that violated the hinge
+        self.hard_t = np.zeros((cap, d))
+        self.hard_n = 0  # points stored so far (all time)
         self.batch_size = batch_size
         self.optimizer = torch.optim.Adam(net.parameters(), lr=s.lr)
         n_pairs = data.pair_row.size
@@ -1060,11 +1183,48 @@ class _Trainer:
         psi = torch.relu(self.lam_ws + self.mu * g) ** 2 - self.lam_ws**2
         return psi.sum() / (2.0 * self.mu * self.lam_ws.numel())
 
-    def run_epoch(self, rng: np.random.Generator, epoch: int) -> tuple[float, float]:
+    def _guide_sample(self, rng: np.random.Generator) -> tuple[FloatArray, FloatArray, int]:
+        """Guide points (N, d) and their unit guide directions (N, d) for one mini-batch: the
+        fresh ones first (how many: the int), then those re-drawn from the ring buffer."""
+        assert self.guide is not None
+        u, t = self.guide.sample(rng, self.s.guide_points)
+        n_fresh = len(u)
+        stored = min(self.hard_n, len(self.hard_u))
+        if self.s.guide_hard and stored:
+            pick = rng.integers(0, stored, self.s.guide_hard)
+            u = np.concatenate([u, self.hard_u[pick]])
+            t = np.concatenate([t, self.hard_t[pick]])
+        return u, t, n_fresh
+
+    def _guide_penalty(self, rng: np.random.Generator) -> tuple[torch.Tensor, int, int]:
+        """The weighted guide penalty of one mini-batch (:meth:`_guide_sample`'s points), the
+        number of fresh points and how many of them have cos(−∇V, g) <= 0. Stores the fresh
+        points that miss the hinge in the ring buffer."""
+        u_np, t_np, n_fresh = self._guide_sample(rng)
+        u = torch.as_tensor(u_np, dtype=self.dtype, device=self.dev)
+        t = torch.as_tensor(t_np, dtype=self.dtype, device=self.dev)
+        v, grad = self.net.value_and_gradient_normalised(u)  # (N,), (N, d)
+        cos = -(grad * t).sum(-1) / torch.linalg.vector_norm(grad, dim=-1).clamp_min(1e-12)
+        if self.s.guide_hard:
+            bad = np.flatnonzero(cos[:n_fresh].detach().cpu().numpy() < self.s.guide_delta)
+            slots = (self.hard_n + np.arange(len(bad))) % len(self.hard_u)
+            self.hard_u[slots], self.hard_t[slots] = u_np[bad], t_np[bad]
+            self.hard_n += len(bad)
+        ratio = v / torch.linalg.vector_norm(u, dim=-1).clamp_min(_TINY)  # V/‖u‖
+        penalty = (
+            torch.relu(self.s.guide_delta - cos).mean()
+            + torch.relu(self.s.guide_positivity - ratio).mean()
+        )
+        return self.s.guide_weight * penalty, n_fresh, int((cos[:n_fresh] <= 0).sum())
+
+    def run_epoch(
+        self, rng: np.random.Generator, epoch: int, guide_rng: np.random.Generator | None = None
+    ) -> tuple[float, float]:
         """One pass of Adam over the mini-batches: (mean loss, mean objective)."""
         self.net.train()
         loss_sum = obj_sum = 0.0
         n_loss = n_obj = 0
+        n_guide = bad_guide = 0
         batches = _batches(self.data, self.batch_size, rng)
         for k, (rows_np, local_np, pairs_np) in enumerate(batches):
             rows = torch.as_tensor(rows_np, device=self.dev)
@@ -1075,6 +1235,11 @@ class _Trainer:
                 # The workspace term joins the epoch's first mini-batch, full batch: one
                 # extra network pass per epoch however many mini-batches there are.
                 loss = loss + self._workspace_penalty()
+            if self.guide is not None and guide_rng is not None:
+                penalty, n_g, bad_g = self._guide_penalty(guide_rng)
+                loss = loss + penalty
+                n_guide += n_g
+                bad_guide += bad_g
             value = float(loss.detach())
             if not math.isfinite(value):
                 raise TrainingError(
@@ -1088,6 +1253,7 @@ class _Trainer:
             n_loss += pairs.numel()
             obj_sum += float(objective.detach()) * n_dir
             n_obj += n_dir
+        self.guide_bad = bad_guide / max(n_guide, 1)
         return loss_sum / max(n_loss, 1), obj_sum / max(n_obj, 1)
 
     def check_and_update(self) -> tuple[int, int, int, float]:
@@ -1208,6 +1374,34 @@ def fit_lyapunov(
     is about the continuous flow, and an Euler rollout with steps much longer than δ·‖x − x_g‖
     can still circle.
 
+    Guide condition (optional, off by default: ``guide_points`` = 0). A weaker, data-aware
+    variant of the radial condition that is compatible with the demonstrations. The guide
+    field g(x) (:class:`_Guide`) is the unit vector from x to the point ``guide_lookahead`` × s
+    further (in arc length) along the same demonstration as the demonstration point nearest
+    to x (the demonstration's end, the goal, at most). Its flow leads from anywhere onto a
+    demonstration and along it to the goal; a V that decreases along it, ∇V(x)·g(x) < 0, has
+    no critical point at x, and where that holds everywhere, V has no local minimum but the
+    goal. On the demonstrations g is (nearly) their own direction, so the condition agrees
+    with eq. 13 there. Every mini-batch draws ``guide_points`` fresh uniform points of
+    ``guide_box`` (or the data's box grown by ``guide_pad``) plus ``guide_hard`` points
+    re-drawn from a ring buffer (8 × ``guide_hard``) of recent points that missed the hinge,
+    and adds the soft penalty
+
+        guide_weight · mean_j [ max(0, δ − cos(−∇V(x_j), g(x_j)))
+                                + max(0, m_g − V(x_j)/‖u_j‖) ],
+
+    δ = ``guide_delta``, m_g = ``guide_positivity`` (V > 0 off the data too). It is a penalty,
+    not a constraint: g jumps where the nearest demonstration changes (e.g. between two
+    branches of a shape) and no smooth V can follow it across such a seam, so a thin band of
+    points always misses the hinge. The fraction of fresh points with cos ≤ 0 is in the
+    history (``guide_violation_fraction``); it is not part of the status. The ring buffer is
+    not part of the saved training state: a resumed run with the guide condition is not
+    bit-identical to an uninterrupted one.
+
+    ``goal_radius`` (in the units of the data, default 0) drops the constraints of pairs that
+    start that close to the goal: recorded demonstrations often overshoot the goal by a
+    fraction of a millimetre and come back, which no V with its minimum at the goal allows.
+
     Stopping: ``"converged"`` once the checked constraints hold on every pair and the epoch
     objective has not improved by more than ``tol`` for ``patience`` epochs; otherwise at the
     budget (``epochs``, ``time_budget``). The returned policy is the feasible epoch with the
@@ -1251,7 +1445,7 @@ def fit_lyapunov(
         hidden = s.hidden or default_hidden(demos.dimension)
         speed = _default_speed(demos, scene, extent, s)
     _check_demos(demos, s, scale)
-    data = _prepare_pairs(demos, demos.goal, scale)
+    data = _prepare_pairs(demos, demos.goal, scale, s.goal_radius)
     n_pairs = int(data.pair_row.size)
     fingerprint = _fingerprint(demos)
     batch_size = s.batch_size or int(np.clip(n_pairs // 8, 256, 2048))
@@ -1266,7 +1460,13 @@ def fit_lyapunov(
     if len(x_ws):
         info["workspace_points"] = len(x_ws)
     u_ws = (x_ws - demos.goal) / scale
-    trainer = _Trainer(net.to(dev), data, s, dev, dtype, batch_size, u_ws)
+    guide = None
+    if s.guide_points:
+        g_lo, g_hi = guide_box(demos, s)
+        guide = _Guide(
+            data, (g_lo - demos.goal) / scale, (g_hi - demos.goal) / scale, s.guide_lookahead
+        )
+    trainer = _Trainer(net.to(dev), data, s, dev, dtype, batch_size, u_ws, guide)
     epoch0, elapsed0 = 0, 0.0
     if resumed is not None:
         ts = resumed.training_state
@@ -1298,7 +1498,11 @@ def fit_lyapunov(
     )
     try:
         for _ in range(s.epochs):
-            loss, objective = trainer.run_epoch(np.random.default_rng([seed, epoch]), epoch)
+            loss, objective = trainer.run_epoch(
+                np.random.default_rng([seed, epoch]),
+                epoch,
+                np.random.default_rng([seed, epoch, 1]) if guide is not None else None,
+            )
             n_pos, n_dec, n_ws, violation = trainer.check_and_update()
             epoch += 1
             elapsed = time.perf_counter() - t_start
@@ -1314,6 +1518,8 @@ def fit_lyapunov(
             }
             if len(x_ws):
                 row["violations_workspace"] = float(n_ws)
+            if guide is not None:
+                row["guide_violation_fraction"] = trainer.guide_bad
             history.append(row)
             bar.update(1)
             bar.set_postfix(
@@ -1391,7 +1597,7 @@ def count_violations(
     ``"workspace_points": N``.
     """
     eps = policy.settings.epsilon if epsilon is None else epsilon
-    data = _prepare_pairs(demos, policy.goal, policy.scale)
+    data = _prepare_pairs(demos, policy.goal, policy.scale, policy.settings.goal_radius)
     v, _ = policy.kernel.batch(demos.positions, gradient=False)
     vn, vn1 = v[data.pair_row], v[data.pair_row + 1]
     out = {

@@ -17,6 +17,12 @@ install: $(BIN)/.installed
 run: $(BIN)/.installed
 	$(BIN)/lyapunov-policy reproduce hallway -o $(OUT)
 
+# The Meca500 shelf experiment (about 30 min on 2 cores); the MSE box plot includes the 2D scenes
+# whose results exist (make run, and `lyapunov-policy reproduce cross -o results/cross`).
+shelf: $(BIN)/.installed
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/lyapunov-policy reproduce shelf -o results/shelf \
+		--mse-from $(wildcard results/hallway results/cross)
+
 lint: $(BIN)/.installed
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
@@ -33,4 +39,4 @@ bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/bench_inference.py
 	$(BIN)/python benchmarks/bench_policy.py
 
-.PHONY: install run lint test bench
+.PHONY: install run shelf lint test bench

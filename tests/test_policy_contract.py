@@ -148,6 +148,10 @@ def test_save_load_round_trip(policy, tmp_path):
     assert type(back) is type(policy) and back.kind == policy.kind
     np.testing.assert_allclose(back(POINTS), policy(POINTS), atol=1e-12)
     np.testing.assert_allclose(back.value(POINTS), policy.value(POINTS), atol=1e-12)
+    # The model file gets a plain file's permissions (not the 0600 of the temporary file).
+    plain = tmp_path / "plain.txt"
+    plain.write_text("x")
+    assert path.stat().st_mode & 0o777 == plain.stat().st_mode & 0o777
 
 
 @pytest.mark.parametrize("kind", ["lyapunov", "seds"])

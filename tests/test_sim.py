@@ -17,6 +17,7 @@ from lyapunov_policy.sim import (
     robot_clearance,
     simulator,
     track,
+    track_batch,
 )
 
 pytest.importorskip("mujoco")
@@ -107,6 +108,45 @@ def test_perturbation_is_applied_and_recovered(setup) -> None:
     assert res.reached and not res.contacts
     ref = track(sim, pol, [0.2, 0.0, 0.1])
     assert res.steps > ref.steps  # the push cost time
+
+
+def test_track_batch_matches_track_run_by_run(setup) -> None:
+    scene, _robot, sim = setup
+    pol = avoid(_attractor(scene), scene)
+    starts = np.array([[0.2, 0.05, 0.12], [0.3, 0.0, 0.25], [0.15, -0.1, 0.2]])
+    batch = track_batch(sim, pol, starts)
+    for b, x0 in enumerate(starts):
+        one = track(sim, pol, x0)
+        assert batch.steps[b] == one.steps and batch.reached[b] == one.reached
+        np.testing.assert_allclose(batch.payload[: one.steps + 1, b], one.payload, atol=1e-9)
+        np.testing.assert_allclose(batch.final_joints[b], one.joints[-1], atol=1e-9)
+        assert len(batch.contacts[b]) == len(one.contacts)
+    # Finished runs stay where they ended.
+    b = int(np.argmin(batch.steps))
+    np.testing.assert_allclose(batch.payload[-1, b], batch.payload[batch.steps[b], b])
+    assert batch.summary()["reached"] == int(batch.reached.sum())
+
+
+def test_track_batch_reports_contacts_and_per_run_pushes(setup) -> None:
+    scene, _robot, sim = setup
+    starts = np.array([[0.3, 0.0, 0.25], [0.2, 0.0, 0.1]])
+    nominal = track_batch(sim, _attractor(scene), starts)
+    assert nominal.collided.tolist() == [True, False]  # straight down through the top board
+    assert nominal.contact_counts().get("payload") == 1
+    pushes = np.array([[0.0, 0.03, 0.02], [0.0, -0.03, 0.02]])
+    starts = np.array([[0.2, 0.05, 0.12], [0.2, 0.0, 0.1]])
+    pushed = track_batch(
+        sim, avoid(_attractor(scene), scene), starts, perturbations=pushes, perturb_step=10
+    )
+    for b in range(2):
+        np.testing.assert_allclose(
+            pushed.payload[11, b] - pushed.payload[10, b], pushes[b], atol=1e-6
+        )
+    assert pushed.reached.all() and not pushed.collided.any()
+    with pytest.raises(SimulationError, match="perturbations"):
+        track_batch(sim, _attractor(scene), starts, perturbations=np.zeros((3, 3)))
+    with pytest.raises(SimulationError, match="reach"):
+        track_batch(sim, _attractor(scene), [[0.09, 0.0, 0.07]])
 
 
 def test_rendering_and_gif(setup, tmp_path) -> None:

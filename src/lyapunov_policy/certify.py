@@ -984,7 +984,7 @@ def certify(
     reach_depth = s.depth if s.reach_depth is None else min(s.reach_depth, s.depth)
     inherit = np.zeros(len(idx), dtype=bool)  # the parent was certified
     inherit_v = np.tile(_NO_V, (len(idx), 1))  # (N, 2): the parent's V bounds
-    bar = tqdm(total=levels + 1, desc="certify", unit="level", disable=not progress)
+    bar = tqdm(total=levels + 1, desc="certify", unit="level", disable=None if progress else True)
     for level in range(levels + 1):
         if idx.size == 0:
             break

@@ -309,7 +309,8 @@ def collect(
     from tqdm.auto import tqdm
 
     bar = tqdm(
-        total=len(x), desc=f"collect {scene.name}", unit="start", disable=not progress,
+        total=len(x), desc=f"collect {scene.name}", unit="start",
+        disable=None if progress else True,
         file=sys.stderr, dynamic_ncols=True,
     )  # fmt: skip
     counts = {"solved": 0, "failed": 0}

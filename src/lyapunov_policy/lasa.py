@@ -897,7 +897,7 @@ def run_lasa(
     from tqdm import tqdm
 
     jobs = [(s, m) for s in names for m in chosen]
-    bar = tqdm(jobs, desc="lasa", unit="fit", disable=not progress, file=sys.stderr)
+    bar = tqdm(jobs, desc="lasa", unit="fit", disable=None if progress else True, file=sys.stderr)
     t_run = time.perf_counter()
     for shape, method in bar:
         bar.set_postfix_str(f"{shape} / {method}")

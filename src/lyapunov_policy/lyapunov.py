@@ -1491,7 +1491,7 @@ def fit_lyapunov(
         total=s.epochs,
         desc="lyapunov",
         unit="epoch",
-        disable=not progress,
+        disable=None if progress else True,
         file=sys.stderr,
         dynamic_ncols=True,
         leave=False,

@@ -333,6 +333,9 @@ def solve_ik(
 ) -> IKResult:
     """Joint configurations (B, n) that put the payload centre at ``target`` (B, 3) or (3,), m.
 
+    ``q0`` is the warm start: (n,) for every target or (B, n), one per target (default: the
+    robot's rest configuration).
+
     Damped least squares (Wampler / Nakamura): each iteration takes
     Δq = Jᵀ (J Jᵀ + λ² I)⁻¹ e on the 6D error [position; rotation vector to
     ``robot.payload_rotation``] (``orientation=True``, the default, the payload keeps its
@@ -348,7 +351,13 @@ def solve_ik(
     if q0 is None:
         q = np.broadcast_to(robot.rest, (len(x), robot.n_joints)).copy()
     else:
-        q = np.array(np.broadcast_to(robot._q(q0)[0], (len(x), robot.n_joints)))
+        start = robot._q(q0)[0]  # (1, n): one warm start for every target, or (B, n): one each
+        if len(start) not in (1, len(x)):
+            raise RobotError(
+                f"IK warm starts q0 must have shape ({robot.n_joints},), (1, {robot.n_joints}) "
+                f"or ({len(x)}, {robot.n_joints}), got {np.shape(q0)}"
+            )
+        q = np.array(np.broadcast_to(start, (len(x), robot.n_joints)))
     q = robot.clip(q)
     it = 0
     for it in range(1, s.iterations + 1):

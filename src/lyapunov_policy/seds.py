@@ -701,7 +701,9 @@ def _minimise(
     from scipy.optimize import minimize
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=cfg.max_iterations, desc=label, disable=not progress, leave=False)
+    bar = tqdm(
+        total=cfg.max_iterations, desc=label, disable=None if progress else True, leave=False
+    )
 
     def callback(xk: FloatArray) -> None:
         if objective.last_x is not None and np.array_equal(xk, objective.last_x):

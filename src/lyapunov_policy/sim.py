@@ -242,6 +242,13 @@ class MujocoSimulator(Simulator):
                 if self._is_robot[i] and not self._is_robot[j]:
                     if n == base or (n != "payload" and m in own):
                         self._ignored.add((i, j))
+        # (geom, geom) pairs whose contacts are reported: robot part against obstacle, both
+        # orders, less the ignored ones (a lookup table makes contacts() cheap at every step)
+        self._report = np.zeros((self.model.ngeom, self.model.ngeom), dtype=bool)
+        for i in self._part:
+            for j in self._part:
+                if self._is_robot[i] and not self._is_robot[j] and (i, j) not in self._ignored:
+                    self._report[i, j] = self._report[j, i] = True
         self._payload_site = self.model.site("payload_centre").id
         self.set_joints(robot.clip(robot.rest))
 
@@ -260,15 +267,21 @@ class MujocoSimulator(Simulator):
         return np.array(self.data.site_xpos[self._payload_site], dtype=np.float64)
 
     def contacts(self, step: int = -1) -> list[SimContact]:
+        if self.data.ncon == 0:
+            return []
+        con = self.data.contact  # field arrays over the ncon contacts
+        g1, g2 = np.asarray(con.geom1), np.asarray(con.geom2)
+        keep = np.flatnonzero(self._report[g1, g2])
+        if len(keep) == 0:  # the usual case: only the base resting on the table, self-contacts
+            return []
+        dist, pos = np.asarray(con.dist), np.asarray(con.pos)
         out = []
-        for c in self.data.contact[: self.data.ncon]:
-            g1, g2 = int(c.geom1), int(c.geom2)
-            if not self._is_robot.get(g1, False):
-                g1, g2 = g2, g1
-            if (g1, g2) in self._ignored or not self._is_robot.get(g1, False):
-                continue
+        for c in keep:
+            a, b = int(g1[c]), int(g2[c])
+            if not self._is_robot[a]:
+                a, b = b, a
             out.append(
-                SimContact(step, self._part[g1], self._part[g2], float(c.dist), np.array(c.pos))
+                SimContact(step, self._part[a], self._part[b], float(dist[c]), pos[c].copy())
             )
         return out
 
@@ -633,6 +646,153 @@ def track(
     )
 
 
+@dataclass
+class BatchTrackResult:
+    """Simulated rollouts of a task-space policy from B starts (:func:`track_batch`)."""
+
+    starts: FloatArray  # (B, 3) m
+    payload: (
+        FloatArray  # (T+1, B, 3) payload centre as the simulator reports it (frozen at the end)
+    )
+    reached: NDArray[np.bool_]  # (B,) within the tolerance of the goal at the end
+    steps: NDArray[np.int64]  # (B,) steps each run took
+    contacts: list[list[SimContact]]  # per run, every robot-obstacle contact the simulator saw
+    max_tracking_error: FloatArray  # (B,) largest ‖payload − via point‖ after IK, m
+    final_joints: FloatArray  # (B, n) rad
+    dt: float  # s
+    wall_time: float  # s
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    @property
+    def collided(self) -> NDArray[np.bool_]:
+        """(B,) whether the simulator reported a touching or penetrating contact in the run."""
+        return np.array([any(c.distance <= 0.0 for c in cs) for cs in self.contacts], dtype=bool)
+
+    def contact_counts(self) -> dict[str, int]:
+        """Runs with at least one touching/penetrating contact, per robot part."""
+        out: dict[str, int] = {}
+        for cs in self.contacts:
+            for part in {c.robot_part for c in cs if c.distance <= 0.0}:
+                out[part] = out.get(part, 0) + 1
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        """Counts for reports: runs, reached, collided, contacts per part, steps, wall time."""
+        return {
+            "runs": len(self),
+            "reached": int(self.reached.sum()),
+            "collided": int(self.collided.sum()),
+            "contacts_by_part": self.contact_counts(),
+            "median_steps": float(np.median(self.steps)) if len(self) else 0.0,
+            "max_tracking_error_m": float(self.max_tracking_error.max()) if len(self) else 0.0,
+            "wall_time_s": self.wall_time,
+        }
+
+
+def track_batch(
+    sim: Simulator,
+    policy: Policy,
+    starts: ArrayLike,
+    settings: TrackSettings | None = None,
+    perturbations: ArrayLike | None = None,
+    **overrides: Any,
+) -> BatchTrackResult:
+    """:func:`track` from every start (B, 3) at once: the same control law, vectorised.
+
+    All runs advance in lockstep: one batched policy call and one batched damped least-squares
+    IK step per control period for the runs still going, then the simulator is set to each run's
+    joints in turn to read its payload position and its contacts (the simulator stays the
+    judge of every step of every run). A run stops when it reaches the goal or after ``steps``
+    steps. The push of ``perturb_step`` applies to every run that is still going then: the
+    settings' ``perturbation`` (3,) for all, or ``perturbations`` (B, 3), one per run, m.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    s = build_settings(TrackSettings, settings, **overrides)
+    scene, robot = sim.scene, sim.robot
+    ev = scene.evaluation
+    dt = float(ev.dt if s.dt is None else s.dt)
+    steps = int(ev.steps if s.steps is None else s.steps)
+    tol = float(ev.tolerance if s.tolerance is None else s.tolerance)
+    x0 = np.atleast_2d(np.asarray(starts, dtype=np.float64))
+    if x0.ndim != 2 or x0.shape[1] != 3 or policy.dimension != 3:
+        raise SimulationError(
+            f"track_batch needs starts (B, 3) and a 3D policy, got starts {np.shape(starts)} "
+            f"and a {policy.dimension}D policy"
+        )
+    if not np.all(np.isfinite(x0)):
+        raise SimulationError("track_batch: starts contain NaN or infinite values")
+    B = len(x0)
+    ik_full = IKSettings(damping=s.ik_damping)
+    init = solve_ik(robot, x0, settings=ik_full)
+    if not init.success.all():
+        bad = int(np.flatnonzero(~init.success)[0])
+        raise SimulationError(
+            f"{int((~init.success).sum())} of {B} starts are out of the arm's reach, first "
+            f"{x0[bad].tolist()} (IK error {init.position_error[bad]:.3g} m)"
+        )
+    ik_step = IKSettings(damping=s.ik_damping, iterations=s.ik_iterations, tolerance=1e-9)
+    goal = np.asarray(policy.goal, dtype=np.float64)
+    if perturbations is None:
+        push = np.broadcast_to(np.asarray(s.perturbation, dtype=np.float64).reshape(3), (B, 3))
+    else:
+        push = np.asarray(perturbations, dtype=np.float64)
+        if push.shape != (B, 3) or not np.all(np.isfinite(push)):
+            raise SimulationError(
+                f"perturbations must be finite with shape ({B}, 3), got {np.shape(perturbations)}"
+            )
+    q = init.q.copy()
+    p = np.empty((B, 3))
+    contacts: list[list[SimContact]] = [[] for _ in range(B)]
+
+    def observe(idx: NDArray[np.intp], k: int) -> None:
+        for b in idx:
+            sim.set_joints(q[b])
+            p[b] = sim.payload_position()
+            contacts[b].extend(sim.contacts(k))
+
+    observe(np.arange(B), 0)
+    path = [p.copy()]
+    n_steps = np.zeros(B, dtype=np.int64)
+    worst = np.zeros(B)
+    done = np.linalg.norm(p - goal, axis=1) <= tol
+    k = 0
+    while k < steps and not done.all():
+        idx = np.flatnonzero(~done)
+        pa, qa = p[idx], q[idx]
+        if s.perturb_step is not None and k == s.perturb_step:
+            target = pa + push[idx]
+            q_new = solve_ik(robot, target, q0=qa, settings=ik_full).q
+        else:
+            v = np.asarray(policy(pa), dtype=np.float64).reshape(len(idx), 3)
+            target = pa + v * dt
+            q_new = solve_ik(robot, target, q0=qa, settings=ik_step).q
+            dq = q_new - qa
+            ratio = np.max(np.abs(dq) / (robot.max_speed * dt), axis=1, keepdims=True)
+            q_new = robot.clip(qa + dq / np.maximum(ratio, 1.0))
+        q[idx] = q_new
+        k += 1
+        observe(idx, k)
+        worst[idx] = np.maximum(worst[idx], np.linalg.norm(p[idx] - target, axis=1))
+        n_steps[idx] = k
+        done[idx] = np.linalg.norm(p[idx] - goal, axis=1) <= tol
+        path.append(p.copy())
+    return BatchTrackResult(
+        x0,
+        np.array(path),
+        done.copy(),
+        n_steps,
+        contacts,
+        worst,
+        q.copy(),
+        dt,
+        time.perf_counter() - t0,
+    )
+
+
 # --------------------------------------------------------------------------------------------
 # Animation
 # --------------------------------------------------------------------------------------------
@@ -709,6 +869,7 @@ def robot_clearance(
 
 __all__ = [
     "BACKENDS",
+    "BatchTrackResult",
     "MujocoSimulator",
     "PybulletSimulator",
     "SimContact",
@@ -721,5 +882,6 @@ __all__ = [
     "robot_clearance",
     "simulator",
     "track",
+    "track_batch",
     "write_gif",
 ]

@@ -31,13 +31,42 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from ..errors import LyapunovPolicyError
     from ..reproduce import reproduce
+    from ..scene import load_scene
 
     lyap: dict[str, object] = {}
     if args.epochs is not None:
         lyap["epochs"] = args.epochs
     if args.time_budget is not None:
         lyap["time_budget"] = args.time_budget
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    scene = load_scene(args.scene)
+    if scene.dimension == 3:  # the arm experiment (Meca500): trajopt in joint space, simulation
+        from ..reproduce_arm import reproduce_arm
+
+        if args.guarantees:
+            raise LyapunovPolicyError(
+                f"--guarantees (refinement and certificate) is for 2D scenes; {scene.name!r} is 3D"
+            )
+        arm = reproduce_arm(
+            scene,
+            args.output,
+            force=args.force,
+            progress=not args.quiet,
+            workers=args.workers,
+            device=args.device,
+            seed=args.seed,
+            lyapunov=lyap,
+            methods=methods,
+            demos=args.demos,
+            random_starts=args.random_starts,
+            mse_from=tuple(args.mse_from),
+        )
+        print(f"report: {arm.outdir / 'report.md'}")
+        return 0
+    if args.demos is not None or args.mse_from:
+        raise LyapunovPolicyError("--demos and --mse-from are options of the 3D arm experiment")
     result = reproduce(
         args.scene,
         args.output,
@@ -47,7 +76,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         device=args.device,
         seed=args.seed,
         lyapunov=lyap,
-        methods=tuple(m.strip() for m in args.methods.split(",") if m.strip()),
+        methods=methods,
         guarantees=args.guarantees,
         refine={} if args.refine_rounds is None else {"rounds": args.refine_rounds},
         certify={} if args.certify_depth is None else {"depth": args.certify_depth},
@@ -85,7 +114,7 @@ def register(sub: Subparsers) -> None:
         "reproduce",
         help="the whole experiment: demonstrations, both methods, metrics, figures, report",
     )
-    r.add_argument("scene", help="scene name (hallway, cross) or TOML path")
+    r.add_argument("scene", help="scene name (hallway, cross, shelf) or TOML path")
     r.add_argument("-o", "--output", required=True, help="output directory")
     r.add_argument("--force", action="store_true", help="redo every stage instead of reusing files")
     r.add_argument("--workers", type=int, default=None, help="trajectory-optimization processes")
@@ -111,6 +140,26 @@ def register(sub: Subparsers) -> None:
         type=_non_negative_int,
         default=None,
         help="with --guarantees (default 6)",
+    )
+    r.add_argument(
+        "--demos",
+        type=_non_negative_int,
+        default=None,
+        help="3D arm scenes: plan at most this many grid starts (default: all, about 1200)",
+    )
+    r.add_argument(
+        "--random-starts",
+        type=_non_negative_int,
+        default=200,
+        help="3D arm scenes: random starts above the shelf for the simulation (default 200)",
+    )
+    r.add_argument(
+        "--mse-from",
+        nargs="*",
+        default=[],
+        metavar="OUTDIR",
+        help="3D arm scenes: other reproduce output directories whose unit-vector MSE joins the "
+        "box plot (e.g. the hallway and cross runs)",
     )
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.set_defaults(func=_cmd_reproduce)

@@ -38,5 +38,7 @@ bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/bench_training.py
 	$(BIN)/python benchmarks/bench_inference.py
 	$(BIN)/python benchmarks/bench_policy.py
+	$(BIN)/python benchmarks/bench_arm_trajopt.py
+	$(BIN)/python benchmarks/bench_certify.py
 
 .PHONY: install run shelf lint test bench

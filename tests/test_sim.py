@@ -143,6 +143,31 @@ def test_track_batch_reports_contacts_and_per_run_pushes(setup) -> None:
             pushed.payload[11, b] - pushed.payload[10, b], pushes[b], atol=1e-6
         )
     assert pushed.reached.all() and not pushed.collided.any()
+    # A push straight down into the shelf's top board is turned until it lands in free space.
+    over = np.array([[0.3, 0.0, 0.21]])
+    into = np.array([[0.0, 0.0, -0.04]])  # into the board; turning about z cannot free it
+    res = track_batch(
+        sim,
+        avoid(_attractor(scene), scene),
+        over,
+        perturbations=into,
+        perturb_step=0,
+        free_pushes=True,
+    )
+    assert res.pushes is not None and np.isnan(res.pushes).all()  # not pushed at all
+    side = np.array([[0.3, 0.0, 0.21]]), np.array([[0.1, 0.0, 0.0]])  # +x: out of the limits
+    res = track_batch(
+        sim,
+        avoid(_attractor(scene), scene),
+        side[0],
+        perturbations=side[1],
+        perturb_step=0,
+        free_pushes=True,
+    )
+    assert res.pushes is not None and np.all(np.isfinite(res.pushes))
+    assert scene.is_free(side[0] + res.pushes)[0]
+    np.testing.assert_allclose(np.linalg.norm(res.pushes), 0.1)
+    np.testing.assert_allclose(res.pushes, [[0.0, 0.1, 0.0]], atol=1e-12)  # turned by 90°
     with pytest.raises(SimulationError, match="perturbations"):
         track_batch(sim, _attractor(scene), starts, perturbations=np.zeros((3, 3)))
     with pytest.raises(SimulationError, match="reach"):

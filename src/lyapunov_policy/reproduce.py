@@ -49,8 +49,9 @@ LYAPUNOV_DEFAULTS: dict[str, Any] = {"time_budget": 240.0, "threads": 1}
 #: rounds, 200 retraining epochs each, at most 4 minutes: the budget also caps each retraining,
 #: which is what stops the rounds on cross, 2,210 training demonstrations).
 REFINE_DEFAULTS: dict[str, Any] = {"rounds": 2, "time_budget": 240.0, "epochs": 200}
-#: Counterexample kinds refinement cannot fix: starts on the limits whose first modulated step
-#: leaves the box by a hair (a property of the modulation, not of V); they do not seed
+#: Counterexample kinds refinement cannot fix: rollouts that leave the workspace box are a
+#: property of the modulation, not of V (the default modulation treats the box faces as
+#: half-spaces, so it finds none; with the paper's modulation it can). They do not seed
 #: demonstrations unless ``refine={"kinds": ...}`` says so.
 REFINE_EXCLUDED_KINDS = ("left_limits",)
 #: What the guarantees stage asks of certify() unless told otherwise: the default base grid

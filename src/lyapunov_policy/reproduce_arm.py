@@ -251,11 +251,21 @@ def _sim_runs(
             progress,
         )
         res = track_batch(
-            sim, modulated, random[idx], perturb_step=s.perturb_step, perturbations=pushes
+            sim,
+            modulated,
+            random[idx],
+            perturb_step=s.perturb_step,
+            perturbations=pushes,
+            free_pushes=True,
         )
+        applied = res.pushes if res.pushes is not None else np.full((len(idx), 3), np.nan)
         runs["perturbed"] = _track_record(res, random[idx]) | {
             "push_m": s.perturbation,
             "push_step": s.perturb_step,
+            "pushed_runs": int(np.isfinite(applied[:, 0]).sum()),
+            "pushes_applied_m": [
+                row.tolist() if np.isfinite(row).all() else None for row in applied
+            ],
         }
         _say(
             f"  sim {method}+avoid pushed {100 * s.perturbation:.0f} cm at step "
@@ -410,10 +420,12 @@ def reproduce_arm(
     render_note = "off"
     if s.animation:
         lead = "lyapunov" if "lyapunov" in policies else next(iter(policies))
-        push = np.asarray(sim_record["pushes_m"][0]) if sim_record["pushes_m"] else np.zeros(3)
-        start = (
-            random[0] if not sim_record["perturbed_starts"] else sim_record["perturbed_starts"][0]
-        )
+        applied = sim_record[lead]["perturbed"]["pushes_applied_m"]
+        first = next((k for k, a in enumerate(applied) if a is not None), None)
+        if first is None:  # no run could be pushed: animate an unpushed run
+            start, push = random[0], np.zeros(3)
+        else:
+            start, push = sim_record["perturbed_starts"][first], np.asarray(applied[first])
         anim, why = _animation(sim, policies[lead], sc, np.asarray(start), push, out, s, modulation)
         files += anim
         render_note = why or "frame.png, animation.gif"
@@ -602,8 +614,10 @@ def render_arm_report(scene: Scene, metrics: dict[str, Any], files: list[str]) -
     s = metrics["settings"]
     lines += [
         "",
-        f"Pushes: {100 * s['perturbation_m']:.0f} cm, horizontal, random direction, at step "
-        f"{s['perturb_step']} ({s['perturb_runs']} runs). Rendering: {metrics['rendering']}.",
+        f"Pushes: {100 * s['perturbation_m']:.0f} cm, horizontal, random direction (turned "
+        f"in 45° steps where it would shove the payload into an obstacle or out of the limits), "
+        f"at step {s['perturb_step']} ({s['perturb_runs']} runs). Rendering: "
+        f"{metrics['rendering']}.",
         "",
         "## Wall times",
         "",

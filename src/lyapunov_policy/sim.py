@@ -536,7 +536,7 @@ class TrackSettings:
     steps: int | None = None  # maximum number of steps; None: scene.evaluation.steps
     tolerance: float | None = None  # reached within this distance of the goal, m; None: scene's
     ik_iterations: int = 4  # damped least-squares iterations per via point
-    ik_damping: float = 1e-3  # λ of the damped least squares
+    ik_damping: float = 1e-3  # λ of the damped least squares of the tracking steps
     perturb_step: int | None = None  # step at which the payload is pushed (None: never)
     perturbation: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the push, m (world)
 
@@ -558,6 +558,28 @@ class TrackResult:
     def collided(self) -> bool:
         """Whether the simulator reported any penetrating or touching contact."""
         return any(c.distance <= 0.0 for c in self.contacts)
+
+
+def _free_pushes(scene: Scene, p: FloatArray, push: FloatArray) -> FloatArray:
+    """push (B, 3) turned about z in steps of 45° until p + push is free and inside the
+    limits; NaN rows where no direction is."""
+    out = np.full_like(push, np.nan)
+    todo = np.arange(len(p))
+    for k in range(8):
+        if todo.size == 0:
+            break
+        a = k * np.pi / 4
+        c, s_ = np.cos(a), np.sin(a)
+        d = push[todo].copy()
+        d[:, 0], d[:, 1] = (
+            c * push[todo, 0] - s_ * push[todo, 1],
+            s_ * push[todo, 0] + c * push[todo, 1],
+        )
+        x = p[todo] + d
+        ok = scene.is_free(x) & np.all((x >= scene.lower) & (x <= scene.upper), axis=1)
+        out[todo[ok]] = d[ok]
+        todo = todo[~ok]
+    return out
 
 
 def _limit_joint_step(robot: RobotModel, q: FloatArray, q_new: FloatArray, dt: float) -> FloatArray:
@@ -597,7 +619,7 @@ def track(
             f"track needs a 3D start and policy, got start {np.shape(start)} and a "
             f"{policy.dimension}D policy"
         )
-    ik_full = IKSettings(damping=s.ik_damping)
+    ik_full = IKSettings()  # placing the arm (start, push): converge tightly
     init = solve_ik(robot, x0, settings=ik_full)
     if not init.success[0]:
         raise SimulationError(
@@ -661,6 +683,7 @@ class BatchTrackResult:
     final_joints: FloatArray  # (B, n) rad
     dt: float  # s
     wall_time: float  # s
+    pushes: FloatArray | None = None  # (B, 3) m, the push each run got (NaN: none)
 
     def __len__(self) -> int:
         return len(self.starts)
@@ -697,6 +720,7 @@ def track_batch(
     starts: ArrayLike,
     settings: TrackSettings | None = None,
     perturbations: ArrayLike | None = None,
+    free_pushes: bool = False,
     **overrides: Any,
 ) -> BatchTrackResult:
     """:func:`track` from every start (B, 3) at once: the same control law, vectorised.
@@ -706,7 +730,12 @@ def track_batch(
     joints in turn to read its payload position and its contacts (the simulator stays the
     judge of every step of every run). A run stops when it reaches the goal or after ``steps``
     steps. The push of ``perturb_step`` applies to every run that is still going then: the
-    settings' ``perturbation`` (3,) for all, or ``perturbations`` (B, 3), one per run, m.
+    settings' ``perturbation`` (3,) for all, or ``perturbations`` (B, 3), one per run, m. With
+    ``free_pushes`` a push that would put the payload where it is not free (closer than d_safe
+    to an obstacle, or outside the limits) is turned about the vertical axis in steps of 45°
+    until it does not (a push test is about recovering from a displacement, not about being
+    shoved into the shelf); a run with no such direction is not pushed. ``pushes`` in the
+    result holds the push each run got (NaN: none, or not running at that step).
     """
     import time
 
@@ -726,7 +755,7 @@ def track_batch(
     if not np.all(np.isfinite(x0)):
         raise SimulationError("track_batch: starts contain NaN or infinite values")
     B = len(x0)
-    ik_full = IKSettings(damping=s.ik_damping)
+    ik_full = IKSettings()  # placing the arm (start, push): converge tightly
     init = solve_ik(robot, x0, settings=ik_full)
     if not init.success.all():
         bad = int(np.flatnonzero(~init.success)[0])
@@ -745,6 +774,7 @@ def track_batch(
                 f"perturbations must be finite with shape ({B}, 3), got {np.shape(perturbations)}"
             )
     q = init.q.copy()
+    applied = np.full((B, 3), np.nan)
     p = np.empty((B, 3))
     contacts: list[list[SimContact]] = [[] for _ in range(B)]
 
@@ -764,7 +794,12 @@ def track_batch(
         idx = np.flatnonzero(~done)
         pa, qa = p[idx], q[idx]
         if s.perturb_step is not None and k == s.perturb_step:
-            target = pa + push[idx]
+            dx = push[idx].copy()
+            if free_pushes:
+                dx = _free_pushes(scene, pa, dx)
+            applied[idx] = dx
+            dx = np.nan_to_num(dx)
+            target = pa + dx
             q_new = solve_ik(robot, target, q0=qa, settings=ik_full).q
         else:
             v = np.asarray(policy(pa), dtype=np.float64).reshape(len(idx), 3)
@@ -790,6 +825,7 @@ def track_batch(
         q.copy(),
         dt,
         time.perf_counter() - t0,
+        applied,
     )
 
 

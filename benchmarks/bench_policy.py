@@ -177,7 +177,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--calls", type=int, default=2000, help="single-state calls per timing")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--basis", default="normal", choices=("normal", "reference"))
+    ap.add_argument("--basis", default="reference", choices=("normal", "reference"))
     ap.add_argument(
         "--attractor", action="store_true", help="use AttractorPolicy even if lyapunov imports"
     )

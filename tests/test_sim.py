@@ -110,7 +110,8 @@ def test_perturbation_is_applied_and_recovered(setup) -> None:
     assert res.steps > ref.steps  # the push cost time
 
 
-def test_track_batch_matches_track_run_by_run(setup) -> None:
+def test_track_batch_runs_do_not_couple(setup) -> None:
+    # Three runs in lockstep give what each gives alone (track = track_batch of one start).
     scene, _robot, sim = setup
     pol = avoid(_attractor(scene), scene)
     starts = np.array([[0.2, 0.05, 0.12], [0.3, 0.0, 0.25], [0.15, -0.1, 0.2]])

@@ -201,6 +201,58 @@ def _train(
     return result.policy, record
 
 
+def train_methods(
+    demos: Demonstrations,
+    train_demos: Demonstrations,
+    out: Path,
+    s: ReproduceSettings,
+    state: dict[str, Any],
+    force: bool,
+    progress: bool,
+    times: dict[str, float],
+) -> tuple[dict[str, Policy], dict[str, Any]]:
+    """Train (or reuse) every method of ``s.methods`` on ``train_demos`` and write
+    ``state.json``; returns the policies and their model records. Times go into ``times``."""
+    policies: dict[str, Policy] = {}
+    models: dict[str, Any] = {}
+    for method in s.methods:
+        t = time.perf_counter()
+        policies[method], models[method] = _train(
+            method, train_demos, out, s, state, force, progress
+        )
+        times[f"train_{method}_s"] = time.perf_counter() - t
+    write_text(
+        out / "state.json",
+        json.dumps({"demos": demos_fingerprint(demos), "models": models}, indent=2),
+    )
+    return policies, models
+
+
+def evaluate_methods(
+    scene: Scene,
+    policies: dict[str, Policy],
+    val_demos: Demonstrations,
+    settings: EvaluateSettings,
+    modulation: dict[str, Any],
+    times: dict[str, float],
+    progress: bool,
+) -> dict[str, Evaluation]:
+    """:func:`evaluate` every policy without and with obstacle avoidance (labels ``method``
+    and ``method+avoid``); times go into ``times``."""
+    evaluations: dict[str, Evaluation] = {}
+    for method, policy in policies.items():
+        for avoid in (False, True):
+            label = f"{method}{'+avoid' if avoid else ''}"
+            t = time.perf_counter()
+            _say(f"evaluating {label}", progress)
+            evaluations[label] = evaluate(
+                policy, scene, val_demos, avoid=avoid, settings=settings, modulation=modulation
+            )
+            times[f"evaluate_{label}_s"] = time.perf_counter() - t
+            _say(_one_line(evaluations[label]), progress)
+    return evaluations
+
+
 def reproduce(
     scene: Scene | str,
     outdir: str | Path,
@@ -237,18 +289,7 @@ def reproduce(
         progress,
     )
 
-    policies: dict[str, Policy] = {}
-    models: dict[str, Any] = {}
-    for method in s.methods:
-        t = time.perf_counter()
-        policies[method], models[method] = _train(
-            method, train_demos, out, s, state, force, progress
-        )
-        times[f"train_{method}_s"] = time.perf_counter() - t
-    write_text(
-        out / "state.json",
-        json.dumps({"demos": demos_fingerprint(demos), "models": models}, indent=2),
-    )
+    policies, models = train_methods(demos, train_demos, out, s, state, force, progress, times)
 
     guarantees: dict[str, Any] | None = None
     guarantee_files: list[Path] = []
@@ -259,17 +300,9 @@ def reproduce(
 
     ev_settings = EvaluateSettings(**{"seed": s.seed, **s.evaluation})
     modulation = {"influence": 0.1 * sc.scale, **s.modulation}
-    evaluations: dict[str, Evaluation] = {}
-    for method, policy in policies.items():
-        for avoid in (False, True):
-            label = f"{method}{'+avoid' if avoid else ''}"
-            t = time.perf_counter()
-            _say(f"evaluating {label}", progress)
-            evaluations[label] = evaluate(
-                policy, sc, val_demos, avoid=avoid, settings=ev_settings, modulation=modulation
-            )
-            times[f"evaluate_{label}_s"] = time.perf_counter() - t
-            _say(_one_line(evaluations[label]), progress)
+    evaluations = evaluate_methods(
+        sc, policies, val_demos, ev_settings, modulation, times, progress
+    )
 
     t = time.perf_counter()
     files = _figures(sc, demos, val_demos, policies, evaluations, out, s, modulation)
@@ -489,7 +522,6 @@ def _figures(
     modulation: dict[str, Any],
 ) -> list[Path]:
     from .plotting.demos import plot_demonstrations
-    from .plotting.evaluation import mse_boxplot, value_along_trajectories
     from .plotting.field import plot_field
     from .plotting.scene import save_figure
 
@@ -513,12 +545,29 @@ def _figures(
             )
             save_figure(ax.figure, str(out / f"field_{method}.png"))
             files.append(out / f"field_{method}.png")
-    errors = {scene.name: {m: evaluations[m].unit_mse for m in policies}}
+    return files + mse_and_value_figures(scene, val_demos, policies, evaluations, out)
+
+
+def mse_and_value_figures(
+    scene: Scene,
+    val_demos: Demonstrations,
+    policies: dict[str, Policy],
+    evaluations: dict[str, Evaluation],
+    out: Path,
+    mse_from: tuple[str, ...] = (),
+) -> list[Path]:
+    """``unit_mse.npz``, the unit-vector MSE box plot (this scene after the ``mse_from``
+    scenes: other output directories or unit_mse.npz files) and V/V₀ along demonstrations and
+    rollouts; returns the files written."""
+    from .plotting.evaluation import mse_boxplot, value_along_trajectories
+    from .plotting.scene import save_figure
+
+    errors: dict[str, dict[str, Any]] = dict(load_unit_mse(src) for src in mse_from)
+    errors[scene.name] = {m: evaluations[m].unit_mse for m in policies}
     save_unit_mse(out / "unit_mse.npz", scene.name, errors[scene.name])
-    files.append(out / "unit_mse.npz")
-    fig, _ = mse_boxplot(errors, title=f"{scene.name}: unit-vector MSE on validation data")
+    title = "unit-vector MSE on validation data"
+    fig, _ = mse_boxplot(errors, title=title if mse_from else f"{scene.name}: {title}")
     save_figure(fig, str(out / "mse_boxplot.png"))
-    files.append(out / "mse_boxplot.png")
     rollouts = {
         m: [
             ("no avoidance", evaluations[m].rollouts["validation"]),
@@ -530,8 +579,7 @@ def _figures(
         policies, val_demos, rollouts, title=f"{scene.name}: V normalised by its initial value"
     )
     save_figure(fig, str(out / "lyapunov_values.png"))
-    files.append(out / "lyapunov_values.png")
-    return files
+    return [out / "unit_mse.npz", out / "mse_boxplot.png", out / "lyapunov_values.png"]
 
 
 def save_unit_mse(path: Path, scene: str, errors: dict[str, Any]) -> None:

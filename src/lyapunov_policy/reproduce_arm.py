@@ -40,20 +40,20 @@ from numpy.typing import NDArray
 from . import __version__
 from .dataset import Demonstrations, load_demonstrations
 from .errors import LyapunovPolicyError, SceneError
-from .evaluation import EvaluateSettings, Evaluation, evaluate
+from .evaluation import EvaluateSettings, Evaluation
 from .io import atomic_path, write_text
 from .policy import Policy
 from .reproduce import (
     LYAPUNOV_DEFAULTS,
     METHODS,
+    ReproduceResult,
     ReproduceSettings,
     _json_default,
     _load_state,
-    _one_line,
-    _train,
-    demos_fingerprint,
-    load_unit_mse,
-    save_unit_mse,
+    _say,
+    evaluate_methods,
+    mse_and_value_figures,
+    train_methods,
 )
 from .robot import RobotModel, meca500
 from .scene import Scene, load_scene
@@ -91,19 +91,6 @@ class ArmReproduceSettings:
     animation: bool = True  # render a frame and a GIF (needs a headless GL context)
     frames: int = 40  # frames of the animation
     mse_from: tuple[str, ...] = ()  # other reproduce outdirs (or unit_mse.npz) for the box plot
-
-
-@dataclass
-class ArmReproduceResult:
-    outdir: Path
-    metrics: dict[str, Any]
-    evaluations: dict[str, Evaluation]
-    files: list[Path]
-
-
-def _say(msg: str, progress: bool) -> None:
-    if progress:
-        print(f"[reproduce] {msg}", flush=True)
 
 
 def random_shelf_starts(
@@ -339,7 +326,7 @@ def reproduce_arm(
     robot: RobotModel | None = None,
     settings: ArmReproduceSettings | None = None,
     **overrides: Any,
-) -> ArmReproduceResult:
+) -> ReproduceResult:
     """Run the whole arm experiment for ``scene`` (default the built-in ``shelf``) with
     ``robot`` (default :func:`~lyapunov_policy.robot.meca500`) and write it to ``outdir``."""
     from .arm_trajopt import reachable_starts
@@ -377,32 +364,14 @@ def reproduce_arm(
     rs = ReproduceSettings(
         seed=s.seed, device=s.device, methods=s.methods, lyapunov=s.lyapunov, seds=s.seds
     )
-    policies: dict[str, Policy] = {}
-    models: dict[str, Any] = {}
-    for method in s.methods:
-        t = time.perf_counter()
-        policies[method], models[method] = _train(
-            method, train_demos, out, rs, state, force, progress
-        )
-        times[f"train_{method}_s"] = time.perf_counter() - t
-    write_text(
-        out / "state.json",
-        json.dumps({"demos": demos_fingerprint(demos), "models": models}, indent=2),
-    )
+    policies, models = train_methods(demos, train_demos, out, rs, state, force, progress, times)
 
     ev_settings = EvaluateSettings(**{"seed": s.seed, **ARM_EVALUATION_DEFAULTS, **s.evaluation})
     modulation = {"influence": 0.1 * sc.scale, **s.modulation}
-    evaluations: dict[str, Evaluation] = {}
-    for method, policy in policies.items():
-        for avoiding in (False, True):
-            label = f"{method}{'+avoid' if avoiding else ''}"
-            t = time.perf_counter()
-            _say(f"evaluating {label} in task space", progress)
-            evaluations[label] = evaluate(
-                policy, sc, val_demos, avoid=avoiding, settings=ev_settings, modulation=modulation
-            )
-            times[f"evaluate_{label}_s"] = time.perf_counter() - t
-            _say(_one_line(evaluations[label]), progress)
+    _say("evaluating in task space (the payload alone)", progress)
+    evaluations = evaluate_methods(
+        sc, policies, val_demos, ev_settings, modulation, times, progress
+    )
 
     t = time.perf_counter()
     random = random_shelf_starts(sc, rb, s.random_starts, seed=s.seed)
@@ -474,7 +443,7 @@ def reproduce_arm(
     write_text(out / "report.md", render_arm_report(sc, metrics, [f.name for f in files]))
     files.append(out / "report.md")
     _say(f"done in {times['total_s']:.0f} s: {out / 'report.md'}", progress)
-    return ArmReproduceResult(out, metrics, evaluations, files)
+    return ReproduceResult(out, metrics, evaluations, files)
 
 
 def _figures(
@@ -485,7 +454,6 @@ def _figures(
     out: Path,
     s: ArmReproduceSettings,
 ) -> list[Path]:
-    from .plotting.evaluation import mse_boxplot, value_along_trajectories
     from .plotting.scene import save_figure
     from .plotting.scene3d import plot_paths_3d
 
@@ -509,30 +477,7 @@ def _figures(
     save_figure(fig, str(out / "demos_3d.png"))
     files.append(out / "demos_3d.png")
 
-    errors: dict[str, dict[str, Any]] = {}
-    for src in s.mse_from:
-        name, per = load_unit_mse(src)
-        errors[name] = per
-    errors[scene.name] = {m: evaluations[m].unit_mse for m in policies}
-    save_unit_mse(out / "unit_mse.npz", scene.name, errors[scene.name])
-    files.append(out / "unit_mse.npz")
-    fig, _ = mse_boxplot(errors, title="unit-vector MSE on validation data")
-    save_figure(fig, str(out / "mse_boxplot.png"))
-    files.append(out / "mse_boxplot.png")
-
-    rollouts = {
-        m: [
-            ("no avoidance", evaluations[m].rollouts["validation"]),
-            ("avoidance", evaluations[f"{m}+avoid"].rollouts["validation"]),
-        ]
-        for m in policies
-    }
-    fig, _ = value_along_trajectories(
-        policies, val_demos, rollouts, title=f"{scene.name}: V normalised by its initial value"
-    )
-    save_figure(fig, str(out / "lyapunov_values.png"))
-    files.append(out / "lyapunov_values.png")
-    return files
+    return files + mse_and_value_figures(scene, val_demos, policies, evaluations, out, s.mse_from)
 
 
 def _pct(x: float) -> str:
@@ -635,7 +580,6 @@ def render_arm_report(scene: Scene, metrics: dict[str, Any], files: list[str]) -
 
 __all__ = [
     "ARM_EVALUATION_DEFAULTS",
-    "ArmReproduceResult",
     "ArmReproduceSettings",
     "random_shelf_starts",
     "render_arm_report",

@@ -583,12 +583,11 @@ def _free_pushes(scene: Scene, p: FloatArray, push: FloatArray) -> FloatArray:
 
 
 def _limit_joint_step(robot: RobotModel, q: FloatArray, q_new: FloatArray, dt: float) -> FloatArray:
-    """q_new moved back toward q so that no joint exceeds its top speed (direction kept)."""
+    """q_new (B, n) moved back toward q (B, n) so that no joint exceeds its top speed (each
+    row's direction kept)."""
     dq = q_new - q
-    ratio = float(np.max(np.abs(dq) / (robot.max_speed * dt)))
-    if ratio > 1.0:
-        dq = dq / ratio
-    return robot.clip(q + dq)
+    ratio = np.max(np.abs(dq) / (robot.max_speed * dt), axis=1, keepdims=True)
+    return robot.clip(q + dq / np.maximum(ratio, 1.0))
 
 
 def track(
@@ -605,66 +604,24 @@ def track(
     the current joints (payload orientation held, joint limits respected), then limits the
     joint change to the joint speeds. With ``perturb_step`` the payload is pushed by
     ``perturbation`` (m) at that step: the arm is moved there by IK at once (a push is not
-    bound by the joint speeds) and the policy resumes from wherever the push left it.
+    bound by the joint speeds) and the policy resumes from wherever the push left it. This is
+    :func:`track_batch` for one start, with the whole joint path kept.
     """
-    s = build_settings(TrackSettings, settings, **overrides)
-    scene, robot = sim.scene, sim.robot
-    ev = scene.evaluation
-    dt = float(ev.dt if s.dt is None else s.dt)
-    steps = int(ev.steps if s.steps is None else s.steps)
-    tol = float(ev.tolerance if s.tolerance is None else s.tolerance)
-    x0 = np.asarray(start, dtype=np.float64).reshape(-1)
-    if x0.shape != (3,) or policy.dimension != 3:
-        raise SimulationError(
-            f"track needs a 3D start and policy, got start {np.shape(start)} and a "
-            f"{policy.dimension}D policy"
-        )
-    ik_full = IKSettings()  # placing the arm (start, push): converge tightly
-    init = solve_ik(robot, x0, settings=ik_full)
-    if not init.success[0]:
-        raise SimulationError(
-            f"start {x0.tolist()} is out of the arm's reach (IK error "
-            f"{init.position_error[0]:.3g} m)"
-        )
-    q = init.q[0]
-    sim.set_joints(q)
-    ik_step = IKSettings(damping=s.ik_damping, iterations=s.ik_iterations, tolerance=1e-9)
-    payload, targets, joints = [sim.payload_position()], [x0], [q]
-    contacts = sim.contacts(0)
-    goal = np.asarray(policy.goal, dtype=np.float64)
-    worst = 0.0
-    push = np.asarray(s.perturbation, dtype=np.float64).reshape(3)
-    k = 0
-    reached = bool(np.linalg.norm(payload[0] - goal) <= tol)
-    while k < steps and not reached:
-        p = payload[-1]
-        if s.perturb_step is not None and k == s.perturb_step:
-            target = p + push
-            q_new = solve_ik(robot, target, q0=q, settings=ik_full).q[0]
-        else:
-            v = np.asarray(policy(p), dtype=np.float64)
-            target = p + v * dt
-            q_new = solve_ik(robot, target, q0=q, settings=ik_step).q[0]
-            q_new = _limit_joint_step(robot, q, q_new, dt)
-        q = q_new
-        sim.set_joints(q)
-        k += 1
-        p_new = sim.payload_position()
-        worst = max(worst, float(np.linalg.norm(p_new - target)))
-        payload.append(p_new)
-        targets.append(target)
-        joints.append(q)
-        contacts.extend(sim.contacts(k))
-        reached = bool(np.linalg.norm(p_new - goal) <= tol)
+    x0 = np.asarray(start, dtype=np.float64)
+    if x0.shape != (3,):
+        raise SimulationError(f"track needs a 3D start (3,), got shape {np.shape(start)}")
+    res = track_batch(sim, policy, x0[None], settings, record=True, **overrides)
+    k = int(res.steps[0])
+    assert res.targets is not None and res.joints is not None  # record=True
     return TrackResult(
-        np.array(payload),
-        np.array(targets),
-        np.array(joints),
-        contacts,
-        reached,
+        res.payload[: k + 1, 0],
+        res.targets[: k + 1, 0],
+        res.joints[: k + 1, 0],
+        res.contacts[0],
+        bool(res.reached[0]),
         k,
-        worst,
-        dt,
+        float(res.max_tracking_error[0]),
+        res.dt,
     )
 
 
@@ -684,6 +641,8 @@ class BatchTrackResult:
     dt: float  # s
     wall_time: float  # s
     pushes: FloatArray | None = None  # (B, 3) m, the push each run got (NaN: none)
+    targets: FloatArray | None = None  # (T+1, B, 3) m, via points sent to IK (record=True)
+    joints: FloatArray | None = None  # (T+1, B, n) rad, the joint path (record=True)
 
     def __len__(self) -> int:
         return len(self.starts)
@@ -721,6 +680,7 @@ def track_batch(
     settings: TrackSettings | None = None,
     perturbations: ArrayLike | None = None,
     free_pushes: bool = False,
+    record: bool = False,
     **overrides: Any,
 ) -> BatchTrackResult:
     """:func:`track` from every start (B, 3) at once: the same control law, vectorised.
@@ -735,7 +695,8 @@ def track_batch(
     to an obstacle, or outside the limits) is turned about the vertical axis in steps of 45°
     until it does not (a push test is about recovering from a displacement, not about being
     shoved into the shelf); a run with no such direction is not pushed. ``pushes`` in the
-    result holds the push each run got (NaN: none, or not running at that step).
+    result holds the push each run got (NaN: none, or not running at that step). ``record``
+    keeps the joint path and the commanded via points too (``joints``, ``targets``).
     """
     import time
 
@@ -786,6 +747,8 @@ def track_batch(
 
     observe(np.arange(B), 0)
     path = [p.copy()]
+    via = [x0.copy()] if record else []  # the via point each run was sent to (the start first)
+    jpath = [q.copy()] if record else []
     n_steps = np.zeros(B, dtype=np.int64)
     worst = np.zeros(B)
     done = np.linalg.norm(p - goal, axis=1) <= tol
@@ -805,9 +768,7 @@ def track_batch(
             v = np.asarray(policy(pa), dtype=np.float64).reshape(len(idx), 3)
             target = pa + v * dt
             q_new = solve_ik(robot, target, q0=qa, settings=ik_step).q
-            dq = q_new - qa
-            ratio = np.max(np.abs(dq) / (robot.max_speed * dt), axis=1, keepdims=True)
-            q_new = robot.clip(qa + dq / np.maximum(ratio, 1.0))
+            q_new = _limit_joint_step(robot, qa, q_new, dt)
         q[idx] = q_new
         k += 1
         observe(idx, k)
@@ -815,6 +776,10 @@ def track_batch(
         n_steps[idx] = k
         done[idx] = np.linalg.norm(p[idx] - goal, axis=1) <= tol
         path.append(p.copy())
+        if record:
+            via.append(via[-1].copy())
+            via[-1][idx] = target
+            jpath.append(q.copy())
     return BatchTrackResult(
         x0,
         np.array(path),
@@ -826,6 +791,8 @@ def track_batch(
         dt,
         time.perf_counter() - t0,
         applied,
+        np.array(via) if record else None,
+        np.array(jpath) if record else None,
     )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import Any
 
 from ..cli import Subparsers
 from ._types import non_negative_int as _non_negative_int
@@ -42,6 +43,15 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         lyap["time_budget"] = args.time_budget
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     scene = load_scene(args.scene)
+    common: dict[str, Any] = {
+        "force": args.force,
+        "progress": not args.quiet,
+        "workers": args.workers,
+        "device": args.device,
+        "seed": args.seed,
+        "lyapunov": lyap,
+        "methods": methods,
+    }
     if scene.dimension == 3:  # the arm experiment (Meca500): trajopt in joint space, simulation
         from ..reproduce_arm import reproduce_arm
 
@@ -52,13 +62,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         arm = reproduce_arm(
             scene,
             args.output,
-            force=args.force,
-            progress=not args.quiet,
-            workers=args.workers,
-            device=args.device,
-            seed=args.seed,
-            lyapunov=lyap,
-            methods=methods,
+            **common,
             demos=args.demos,
             random_starts=args.random_starts,
             mse_from=tuple(args.mse_from),
@@ -68,15 +72,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     if args.demos is not None or args.mse_from:
         raise LyapunovPolicyError("--demos and --mse-from are options of the 3D arm experiment")
     result = reproduce(
-        args.scene,
+        scene,
         args.output,
-        force=args.force,
-        progress=not args.quiet,
-        workers=args.workers,
-        device=args.device,
-        seed=args.seed,
-        lyapunov=lyap,
-        methods=methods,
+        **common,
         guarantees=args.guarantees,
         refine={} if args.refine_rounds is None else {"rounds": args.refine_rounds},
         certify={} if args.certify_depth is None else {"depth": args.certify_depth},

@@ -276,9 +276,9 @@ def test_batched_ik_lift_matches_sequential_and_falls_back(planner, monkeypatch)
     assert found is not None
     path = found[0]
     assert path.shape == (N + 1, 3)
-    seq = [solve_ik(robot, path[0]).q[0]]
+    seq = [solve_ik(robot, path[0], free_yaw=False).q[0]]  # the optimizer holds the yaw
     for p in path[1:]:
-        seq.append(solve_ik(robot, p, q0=seq[-1]).q[0])
+        seq.append(solve_ik(robot, p, q0=seq[-1], free_yaw=False).q[0])
     np.testing.assert_allclose(batched, np.array(seq), atol=1e-4)
     np.testing.assert_allclose(robot.payload_position(batched), path, atol=1e-6)
     # A batch that does not solve every point falls back to one point after the other.

@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial import ConvexHull as QHull
+from scipy.spatial.transform import Rotation
 
-from lyapunov_policy.robot import RobotError, meca500, solve_ik
+from lyapunov_policy.robot import RobotError, meca500, solve_ik, tilt_and_yaw
 
 # The only use of the shared reference folder in the project (tests only, never the library).
 SHARED = Path(os.environ.get("LYAPUNOV_POLICY_SHARED", Path(__file__).parents[2] / "shared"))
@@ -91,8 +92,15 @@ def test_flange_at_published_position() -> None:
     robot = meca500()
     np.testing.assert_allclose(robot.flange(np.zeros(6))[:3, 3], [0.202498, 0.0, 0.308], atol=1e-9)
     np.testing.assert_allclose(robot.payload_position(np.zeros(6)), [0.218998, 0.0, 0.308])
-    # The scene's task-space hull is the payload box in world axes.
-    np.testing.assert_allclose(np.ptp(robot.task_hull().vertices, axis=0), [0.03, 0.03, 0.03])
+    # The scene's task-space hull: a box payload in world axes; the default upright can, whose
+    # yaw IK leaves free, as the prism it sweeps turning (corners within 1.1 mm of the can).
+    box = meca500(payload_shape="box")
+    assert not box.free_yaw and robot.free_yaw
+    np.testing.assert_allclose(np.ptp(box.task_hull().vertices, axis=0), [0.03, 0.03, 0.03])
+    v = robot.task_hull().vertices
+    radius = np.linalg.norm(v[:, :2], axis=1)
+    assert 0.015 < radius.min() and radius.max() < 0.0161
+    np.testing.assert_allclose(np.ptp(v[:, 2]), 0.03)
 
 
 def test_batched_fk_equals_loop() -> None:
@@ -147,7 +155,7 @@ def test_ik_reaches_targets_within_limits() -> None:
     res0 = solve_ik(robot, robot.payload_position(q_true))
     assert res0.success.all() and res0.position_error[0] < 1e-6
     targets = rng.uniform([0.15, -0.12, 0.08], [0.3, 0.12, 0.28], size=(60, 3))
-    res = solve_ik(robot, targets)
+    res = solve_ik(robot, targets, free_yaw=False)
     assert res.success.mean() > 0.9
     ok = res.success
     np.testing.assert_allclose(robot.payload_position(res.q[ok]), targets[ok], atol=1e-6)
@@ -162,6 +170,52 @@ def test_ik_reaches_targets_within_limits() -> None:
     assert not far.success[0] and far.position_error[0] > 0.5
 
 
+def test_tilt_and_yaw_split_the_orientation_error() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        yaw, tilt = rng.uniform(-3.0, 3.0), rng.normal(size=3) * [0.3, 0.3, 0.0]
+        rz = np.array(
+            [[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]]
+        )
+        held = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+        # The flange turned about the vertical by −yaw from the held frame, then tilted.
+        r = Rotation.from_rotvec(-tilt).as_matrix() @ rz.T @ held
+        t, y = tilt_and_yaw(r[None], held)
+        np.testing.assert_allclose(y[0], yaw, atol=1e-9)
+        np.testing.assert_allclose(t[0], tilt, atol=1e-9)
+
+
+def test_free_yaw_ik_holds_the_payload_upright_and_turns_little() -> None:
+    robot = meca500()
+    targets = np.random.default_rng(4).uniform([0.15, -0.12, 0.08], [0.3, 0.12, 0.28], (60, 3))
+    res = solve_ik(robot, targets)  # free yaw: the Meca500's can
+    held = solve_ik(robot, targets, free_yaw=False)
+    assert res.success.sum() >= held.success.sum() > 50
+    ok = res.success
+    np.testing.assert_allclose(robot.payload_position(res.q[ok]), targets[ok], atol=1e-6)
+    tilt, yaw = tilt_and_yaw(robot.flange(res.q[ok])[:, :3, :3], robot.payload_rotation)
+    assert np.linalg.norm(tilt, axis=1).max() < 1e-5  # upright
+    np.testing.assert_allclose(res.yaw[ok], yaw, atol=1e-9)
+    # Where the held orientation is reachable, the null-space pull brings the yaw back to it.
+    both = ok & held.success
+    assert np.median(np.abs(yaw[both[ok]])) < 1e-3
+
+
+def test_joint_clamping_lets_the_other_joints_take_over() -> None:
+    robot = meca500()
+    rng = np.random.default_rng(0)
+    # Warm starts with one joint at a limit, targets 2 cm away: locking the joint a step pushes
+    # out (and solving again with the others) succeeds far more often than clipping it.
+    q0 = rng.uniform(robot.lower, robot.upper, (400, 6))
+    k = rng.integers(0, 6, 400)
+    q0[np.arange(400), k] = np.where(rng.random(400) < 0.5, robot.lower[k], robot.upper[k])
+    targets = robot.payload_position(q0) + rng.normal(size=(400, 3)) * 0.02
+    clamped = solve_ik(robot, targets, q0=q0, iterations=30)
+    clipped = solve_ik(robot, targets, q0=q0, iterations=30, clamp=False)
+    assert clamped.success.sum() > 2 * clipped.success.sum()
+    assert np.all(clamped.q >= robot.lower) and np.all(clamped.q <= robot.upper)
+
+
 def test_bad_input_raises() -> None:
     robot = meca500()
     with pytest.raises(RobotError, match="shape"):
@@ -172,3 +226,7 @@ def test_bad_input_raises() -> None:
         solve_ik(robot, [0.1, 0.2])
     with pytest.raises(RobotError, match="payload size"):
         meca500(payload_size=(0.0, 0.03, 0.03))
+    with pytest.raises(RobotError, match="one diameter"):
+        meca500(payload_size=(0.03, 0.02, 0.03))
+    with pytest.raises(RobotError, match="payload shape"):
+        meca500(payload_shape="sphere")

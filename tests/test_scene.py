@@ -99,6 +99,59 @@ def test_3d_scene_with_rpy_box(tmp_path):
     assert scene.min_distance([[0.5, 0.5, 0.5]])[0] < 0
 
 
+CYLINDER_3D = """
+dimension = 3
+goal = [0.5, 0.5, 0.1]
+lower = [0, 0, 0]
+upper = [1, 1, 1]
+velocity_limit = [0.2, 0.2, 0.1]
+safety_distance = 0.01
+[robot]
+cylinder = { center = [0, 0, 0], radius = 0.02, height = 0.04, sides = 16 }
+[[obstacles]]
+name = "post"
+cylinder = { center = [0.2, 0.5, 0.5], radius = 0.1, height = 1.0 }
+"""
+
+
+def test_3d_scene_with_cylinders(tmp_path):
+    scene = load_scene(write(tmp_path, CYLINDER_3D))
+    assert len(scene.robot.vertices) == 32 and len(scene.obstacles[0].hull.vertices) == 64
+    # The prism contains its cylinder and is the circumscribed polygon (edges touch the circle).
+    ring = np.linalg.norm(scene.robot.vertices[:, :2], axis=1)
+    np.testing.assert_allclose(ring, 0.02 / np.cos(np.pi / 16))
+    # Along +x the robot's edge touches the circle: 0.1 + 0.02 from the post's axis.
+    np.testing.assert_allclose(scene.min_distance([[0.2 + 0.12 + 0.05, 0.5, 0.5]]), 0.05, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("edit", "pattern"),
+    [
+        (lambda t: t.replace("radius = 0.1,", "radius = -0.1,"), "radius.*> 0"),
+        (lambda t: t.replace("sides = 16", "sides = 2"), "sides.*integer >= 3"),
+        (lambda t: t.replace("height = 1.0 }", "height = 1.0, axis = 1 }"), "unknown key"),
+        (lambda t: t.replace("radius = 0.1, ", ""), "cylinder.radius.*missing"),
+        (
+            lambda t: t.replace('name = "post"', 'name = "post"\nbox = { center = [0, 0, 0] }'),
+            "exactly one of",
+        ),
+    ],
+)
+def test_bad_cylinders_are_named(tmp_path, edit, pattern):
+    path = write(tmp_path, edit(CYLINDER_3D), name="broken.toml")
+    with pytest.raises(SceneError, match=pattern):
+        load_scene(path)
+
+
+def test_cylinder_is_3d_only(tmp_path):
+    text = BASE.replace(
+        "box = { center = [0.7, 0.5], size = [0.1, 0.3], angle = 0.0 }",
+        "cylinder = { center = [0.7, 0.5], radius = 0.1, height = 0.3 }",
+    )
+    with pytest.raises(SceneError, match="cylinders are 3D"):
+        load_scene(write(tmp_path, text, name="flat.toml"))
+
+
 @pytest.mark.parametrize(
     ("edit", "pattern"),
     [

@@ -27,11 +27,18 @@ def test_shelf_loads_and_goal_is_under_the_top_board() -> None:
     assert bottom[:, 2].max() < g[2] < top[:, 2].min()
     assert top[:, 0].min() < g[0] < top[:, 0].max() and top[:, 1].min() < g[1] < top[:, 1].max()
     assert scene.min_distance(g)[0] >= scene.safety_distance
-    # The scene's robot is the Meca500's payload, in world axes.
-    payload = meca500().task_hull()
-    np.testing.assert_allclose(
-        np.sort(scene.robot.vertices, axis=0), np.sort(payload.vertices, axis=0), atol=1e-12
-    )
+    # The scene's robot is the Meca500's payload, in world axes, as it sweeps turning about
+    # the vertical (the yaw IK leaves free): it contains the payload at every yaw and is at
+    # most 0.1 mm larger than the hull the robot model computes for that.
+    robot = meca500()
+    payload = robot.payload_hull.vertices - robot.payload.offset
+    for yaw in np.linspace(0.0, 2 * np.pi, 37):
+        c, s_ = np.cos(yaw), np.sin(yaw)
+        turned = payload @ np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]).T
+        assert scene.robot.contains(turned, margin=1e-12).all()
+        assert robot.task_hull().contains(turned, margin=1e-12).all()
+    assert robot.task_hull().contains(scene.robot.vertices, margin=1e-4).all()
+    assert scene.robot.contains(robot.task_hull().vertices, margin=1e-12).all()
     assert np.all(scene.velocity_limit > 0) and scene.seds_components == 3
     # Dense evaluation grid: free starts, and few enough for 3D rollouts on 2 cores.
     dense = scene.dense_starts()

@@ -9,7 +9,7 @@ import pytest
 from lyapunov_policy import load_scene
 from lyapunov_policy.modulation import avoid
 from lyapunov_policy.policy import AttractorPolicy, SpeedProfile
-from lyapunov_policy.robot import meca500, solve_ik
+from lyapunov_policy.robot import meca500, solve_ik, tilt_and_yaw
 from lyapunov_policy.sim import (
     MujocoSimulator,
     SimulationError,
@@ -81,14 +81,16 @@ def test_track_reaches_goal_within_limits_without_contact(setup) -> None:
     dq = np.abs(np.diff(res.joints, axis=0))
     assert np.all(dq <= robot.max_speed * res.dt + 1e-12)
     assert res.max_tracking_error < 1e-4
-    # The payload holds its orientation all along.
-    rot = robot.flange(res.joints)[:, :3, :3]
-    np.testing.assert_allclose(rot, np.broadcast_to(np.eye(3), rot.shape), atol=1e-4)
+    # The payload stays upright all along and, on this easy path, barely turns (its yaw is free).
+    tilt, yaw = tilt_and_yaw(robot.flange(res.joints)[:, :3, :3], robot.payload_rotation)
+    assert np.linalg.norm(tilt, axis=1).max() < 1e-4 and np.abs(yaw).max() < 0.01
 
 
 def test_straight_line_through_the_shelf_is_reported(setup) -> None:
     scene, _robot, sim = setup
-    res = track(sim, _attractor(scene), [0.3, 0.0, 0.25])
+    # Without the link guard (which would stop the wrist above the board, and the payload
+    # with it), the attractor drives the payload straight down through the top board.
+    res = track(sim, _attractor(scene), [0.3, 0.0, 0.25], link_guard=False)
     assert res.collided
     parts = {c.robot_part for c in res.contacts if c.obstacle == "shelf_top"}
     assert "payload" in parts
@@ -108,6 +110,25 @@ def test_perturbation_is_applied_and_recovered(setup) -> None:
     assert res.reached and not res.contacts
     ref = track(sim, pol, [0.2, 0.0, 0.1])
     assert res.steps > ref.steps  # the push cost time
+
+
+def test_link_guard_keeps_every_link_off_the_shelf(setup) -> None:
+    # The obstacle module guards the payload only: with a plain attractor, the wrist rubs the
+    # top board's front edge from these starts unless the tracker's link guard holds it off.
+    scene, robot, sim = setup
+    pol = avoid(_attractor(scene), scene)
+    starts = np.array([[0.271, 0.102, 0.243], [0.255, 0.034, 0.297], [0.267, -0.03, 0.227]])
+    bare = track_batch(sim, pol, starts, link_guard=False)
+    assert all(any(c.robot_part.startswith("link") for c in cs) for cs in bare.contacts)
+    guarded = track_batch(sim, pol, starts, record=True)
+    assert not guarded.collided.any() and guarded.reached.all()
+    assert guarded.guarded_steps is not None and np.all(guarded.guarded_steps > 0)
+    assert guarded.summary()["runs_guarded"] == 3
+    # coal agrees: every link keeps about the guard's 2 mm all along.
+    assert guarded.joints is not None
+    q = guarded.joints[::3].reshape(-1, robot.n_joints)
+    d = robot_clearance(robot, scene, q)[:, :-1]  # links only
+    assert d.min() > 0.001, d.min()
 
 
 def test_track_batch_runs_do_not_couple(setup) -> None:
@@ -131,7 +152,7 @@ def test_track_batch_runs_do_not_couple(setup) -> None:
 def test_track_batch_reports_contacts_and_per_run_pushes(setup) -> None:
     scene, _robot, sim = setup
     starts = np.array([[0.3, 0.0, 0.25], [0.2, 0.0, 0.1]])
-    nominal = track_batch(sim, _attractor(scene), starts)
+    nominal = track_batch(sim, _attractor(scene), starts, link_guard=False)
     assert nominal.collided.tolist() == [True, False]  # straight down through the top board
     assert nominal.contact_counts().get("payload") == 1
     pushes = np.array([[0.0, 0.03, 0.02], [0.0, -0.03, 0.02]])
@@ -234,7 +255,7 @@ def test_pybullet_backend_agrees_with_the_model_and_coal() -> None:
         assert hits >= 5
         ok = track(sim, _attractor(scene), [0.2, 0.05, 0.12])
         assert ok.reached and not ok.contacts
-        bad = track(sim, _attractor(scene), [0.3, 0.0, 0.25])
+        bad = track(sim, _attractor(scene), [0.3, 0.0, 0.25], link_guard=False)
         assert any(c.robot_part == "payload" and c.obstacle == "shelf_top" for c in bad.contacts)
         frame = sim.render([(ok.payload[0], "start"), (scene.goal, "goal")])
         assert frame.shape == (120, 160, 3) and frame.std() > 5

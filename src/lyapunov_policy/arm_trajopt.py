@@ -105,7 +105,7 @@ def reachable_starts(
     x = scene.valid_starts(step)
     h = top_height(scene) if min_height is None else float(min_height)
     x = x[x[:, 2] >= h - 1e-9]
-    res = solve_ik(robot, x, settings=IKSettings(), **ik)
+    res = solve_ik(robot, x, settings=IKSettings(free_yaw=False), **ik)  # the NLP holds it
     x, q = x[res.success], res.q[res.success]
     if check_links and len(x):
         d = robot_clearance(robot, scene, q, robot_obstacles)  # (K, hulls, obstacles)
@@ -749,7 +749,7 @@ class ArmPlanner:
         if found is None:
             return None
         path, dt = found
-        r, ik = self.robot, IKSettings()
+        r, ik = self.robot, IKSettings(free_yaw=False)  # the NLP holds the whole orientation
         q0 = solve_ik(r, path[0], settings=ik).q[0] if q_start is None else q_start
         q0 = np.asarray(q0, dtype=np.float64)
         batch = solve_ik(r, path[1:], q0=q0, settings=ik)
@@ -772,7 +772,7 @@ class ArmPlanner:
         t0, c0 = time.perf_counter(), time.process_time()
         s, N, n = self.settings, self.N, self.robot.n_joints
         x0 = self.task_planner.check_start(start)
-        ik0 = solve_ik(self.robot, x0)
+        ik0 = solve_ik(self.robot, x0, free_yaw=False)
         if not ik0.success[0]:
             raise StartError(
                 f"start {x0.tolist()} is out of the arm's reach with the payload held "

@@ -183,6 +183,35 @@ class ConvexHull:
         rot = rotation_matrix(angle, d)
         return cls((corners * s) @ rot.T + c, name=name)
 
+    @classmethod
+    def cylinder(
+        cls,
+        center: ArrayLike,
+        radius: float,
+        height: float,
+        sides: int = 32,
+        name: str = "",
+    ) -> ConvexHull:
+        """An upright cylinder (axis along z) as the regular ``sides``-gon prism around it: the
+        polygon's edges touch the circle of ``radius``, so the hull contains the cylinder
+        (vertices at radius / cos(π / sides)); vertices are expressed in the world."""
+        c = np.asarray(center, dtype=np.float64).ravel()
+        if c.size != 3 or not np.all(np.isfinite(c)):
+            raise GeometryError(f"cylinder {name!r}: center must be 3 finite numbers")
+        if not (np.isfinite(radius) and radius > 0 and np.isfinite(height) and height > 0):
+            raise GeometryError(
+                f"cylinder {name!r}: radius and height must be > 0, got {radius}, {height}"
+            )
+        if int(sides) != sides or sides < 3:
+            raise GeometryError(f"cylinder {name!r}: sides must be an integer >= 3, got {sides}")
+        k = int(sides)
+        a = (np.arange(k) + 0.5) * (2.0 * np.pi / k)
+        r = radius / np.cos(np.pi / k)
+        ring = np.stack([r * np.cos(a), r * np.sin(a)], 1)
+        lo = np.column_stack([ring, np.full(k, -height / 2)])
+        hi = np.column_stack([ring, np.full(k, height / 2)])
+        return cls(np.vstack([lo, hi]) + c, name=name)
+
     def at(self, position: ArrayLike, rotation: ArrayLike | None = None) -> ConvexHull:
         """The same hull placed at ``position`` (and ``rotation``); shares the coal geometry.
 

@@ -63,6 +63,12 @@ FloatArray = NDArray[np.float64]
 #: Task-space evaluation defaults for the arm scenes: the dense 3D grid is subsampled (3D
 #: modulated rollouts of ~11k starts would dominate the run; 2000 give the rates to ±1%).
 ARM_EVALUATION_DEFAULTS: dict[str, Any] = {"max_grid_starts": 2000}
+#: Lyapunov training defaults for the arm scenes (under ``lyapunov`` overrides, over
+#: reproduce's LYAPUNOV_DEFAULTS): the guide condition, as for LASA. Without it the shelf's V
+#: had a spurious minimum just outside the workspace, above the back of the shelf, that held
+#: 77 of the 2000 dense task-space starts (3.8%); with it none (median unit-vector MSE 1.8e-4
+#: -> 1.9e-3, SEDS 5.7e-3; BENCHMARKS.md).
+ARM_LYAPUNOV_DEFAULTS: dict[str, Any] = {"guide_points": 256}
 
 
 @dataclass(frozen=True)
@@ -117,7 +123,7 @@ def random_shelf_starts(
         x = x[scene.is_free(x)]
         if len(x) == 0:
             continue
-        res = solve_ik(robot, x, settings=IKSettings())
+        res = solve_ik(robot, x, settings=IKSettings(free_yaw=False))
         x, q = x[res.success], res.q[res.success]
         if len(x):
             ok = robot_clearance(robot, scene, q).min(axis=(1, 2)) >= scene.safety_distance
@@ -361,8 +367,9 @@ def reproduce_arm(
         progress,
     )
 
+    lyapunov = {**ARM_LYAPUNOV_DEFAULTS, **s.lyapunov}
     rs = ReproduceSettings(
-        seed=s.seed, device=s.device, methods=s.methods, lyapunov=s.lyapunov, seds=s.seds
+        seed=s.seed, device=s.device, methods=s.methods, lyapunov=lyapunov, seds=s.seds
     )
     policies, models = train_methods(demos, train_demos, out, rs, state, force, progress, times)
 
@@ -426,7 +433,7 @@ def reproduce_arm(
             "validation_fraction": s.validation_fraction,
             "seed": s.seed,
             "device": s.device,
-            "lyapunov": {**LYAPUNOV_DEFAULTS, **s.lyapunov},
+            "lyapunov": {**LYAPUNOV_DEFAULTS, **lyapunov},
             "seds": s.seds,
             "collect": s.collect,
             "evaluation": ev_settings.__dict__,
@@ -538,8 +545,9 @@ def render_arm_report(scene: Scene, metrics: dict[str, Any], files: list[str]) -
         "",
         f"## Simulation ({sim['backend']}, contacts of the payload and every link)",
         "",
-        "| method | starts | runs | reached | runs with contacts | contacts by part |",
-        "|---|---|---|---|---|---|",
+        "| method | starts | runs | reached | runs with contacts | contacts by part | "
+        "runs the link guard acted in | max yaw (°) | max tracking error (mm) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for m in metrics["models"]:
         for key, name in (
@@ -554,7 +562,8 @@ def render_arm_report(scene: Scene, metrics: dict[str, Any], files: list[str]) -
             parts = ", ".join(f"{k}: {v}" for k, v in sorted(r["contacts_by_part"].items()))
             lines.append(
                 f"| {m} | {name} | {r['runs']} | {r['reached']} ({_pct(r['reached_fraction'])}) | "
-                f"{r['collided']} | {parts or '–'} |"
+                f"{r['collided']} | {parts or '–'} | {r.get('runs_guarded', '–')} | "
+                f"{r.get('max_yaw_deg', 0.0):.1f} | {1e3 * r['max_tracking_error_m']:.2f} |"
             )
     s = metrics["settings"]
     lines += [
@@ -580,6 +589,7 @@ def render_arm_report(scene: Scene, metrics: dict[str, Any], files: list[str]) -
 
 __all__ = [
     "ARM_EVALUATION_DEFAULTS",
+    "ARM_LYAPUNOV_DEFAULTS",
     "ArmReproduceSettings",
     "random_shelf_starts",
     "render_arm_report",

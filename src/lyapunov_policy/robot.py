@@ -7,9 +7,16 @@ joint origin and then rotated about the joint axis by q_i,
 ``T_world_link[i] = T_world_link[i-1] · Trans(origin_i) · Rot(axis_i, q_i)``.
 
 Every link carries one convex hull (a box in its own frame, sized to the real link), and the
-flange holds a convex payload box. The task-space robot of a scene is the payload: its centre is
-the position the policy moves, and IK keeps its orientation fixed (``payload_rotation``), so the
-payload translates without turning, as the scene's translating hull assumes.
+flange holds a convex payload (a box, or an upright cylinder). The task-space robot of a scene
+is the payload: its centre is the position the policy moves, and IK keeps its orientation
+(``payload_rotation``), so the payload translates without turning, as the scene's translating
+hull assumes. With ``free_yaw`` (the Meca500's cylinder) IK holds the payload upright but lets
+it turn about the vertical, which leaves an upright cylinder's shape unchanged; the scene's
+hull is then the one the payload sweeps (:meth:`RobotModel.task_hull`). That freedom is what
+lets a tracker pass the wrist singularity with the payload held.
+
+IK (:func:`solve_ik`) is damped least squares with joint clamping: a joint at its limit that a
+step would push further is locked and the step solved again with the others.
 
 Shapes are batch first: q (B, n) in rad, positions (B, 3) in m, transforms (B, ..., 4, 4).
 """
@@ -45,16 +52,28 @@ class Joint:
     max_speed: float  # rad/s
 
 
+#: Payload shapes (:class:`Payload`).
+PAYLOAD_SHAPES = ("box", "cylinder")
+
+
 @dataclass(frozen=True)
 class Payload:
-    """A box held at the flange: full side lengths ``size`` centred at ``offset`` (flange frame)."""
+    """An object held at the flange, centred at ``offset`` (flange frame, m): a box of full side
+    lengths ``size``, or an upright cylinder (axis along the flange's z) of diameter ``size[0]``
+    (= ``size[1]``) and height ``size[2]``, as the ``sides``-gon prism that contains it."""
 
     size: FloatArray  # (3,) m
-    offset: FloatArray  # (3,) m, box centre in the flange frame
+    offset: FloatArray  # (3,) m, centre in the flange frame
+    shape: str = "box"
+    sides: int = 12  # the cylinder's prism (each vertex adds rows to the optimizer's NLP)
 
     @property
     def hull(self) -> ConvexHull:
-        """The payload box in the flange frame."""
+        """The payload in the flange frame."""
+        if self.shape == "cylinder":
+            return ConvexHull.cylinder(
+                self.offset, self.size[0] / 2, self.size[2], self.sides, name="payload"
+            )
         return ConvexHull.box(self.offset, self.size, [0.0, 0.0, 0.0], name="payload")
 
 
@@ -86,6 +105,7 @@ class RobotModel:
         link_names: list[str] | None = None,
         payload_rotation: ArrayLike | None = None,
         rest: ArrayLike | None = None,
+        free_yaw: bool = False,
     ) -> None:
         if not joints:
             raise RobotError(f"robot {name!r}: needs at least one joint")
@@ -117,6 +137,7 @@ class RobotModel:
         self.upper = np.array([j.upper for j in joints])  # (n,) rad
         self.max_speed = np.array([j.max_speed for j in joints])  # (n,) rad/s
         self.rest = np.zeros(self.n_joints) if rest is None else np.asarray(rest, dtype=np.float64)
+        self.free_yaw = bool(free_yaw)
         if payload_rotation is None:
             payload_rotation = self.flange(np.zeros(self.n_joints))[:3, :3]
         self.payload_rotation = np.asarray(payload_rotation, dtype=np.float64).reshape(3, 3)
@@ -127,13 +148,20 @@ class RobotModel:
 
     @property
     def payload_hull(self) -> ConvexHull:
-        """The payload box in the flange frame."""
+        """The payload hull in the flange frame."""
         return self.payload.hull
 
-    def task_hull(self) -> ConvexHull:
+    def task_hull(self, sides: int = 12) -> ConvexHull:
         """The payload in world axes with its centre at the origin, at ``payload_rotation``: the
-        translating robot hull of a scene."""
+        translating robot hull of a scene. With ``free_yaw`` it is the hull the payload sweeps
+        turning about the vertical: the upright ``sides``-gon prism around the circle its
+        vertices reach (for a cylindrical payload, barely larger than the payload itself)."""
         verts = (self.payload_hull.vertices - self.payload.offset) @ self.payload_rotation.T
+        if self.free_yaw:
+            radius = float(np.max(np.linalg.norm(verts[:, :2], axis=1)))
+            z0, z1 = float(verts[:, 2].min()), float(verts[:, 2].max())
+            swept = ConvexHull.cylinder([0.0, 0.0, (z0 + z1) / 2], radius, z1 - z0, sides)
+            verts = swept.vertices
         return ConvexHull(verts, name="payload", reference=np.zeros(3))
 
     def _q(self, q: ArrayLike) -> tuple[FloatArray, bool]:
@@ -265,6 +293,10 @@ class IKSettings:
     max_step: float = 0.2  # largest joint change per iteration, rad
     orientation: bool = True  # hold payload_rotation (6D task); False: position only (3D)
     posture_gain: float = 0.05  # null-space pull toward robot.rest (position-only mode), 1/step
+    free_yaw: bool | None = None  # hold the payload's tilt only; None: robot.free_yaw
+    yaw_gain: float = 0.5  # share of the yaw error a free-yaw step corrects (null space)
+    yaw_damping: float = 0.3  # damping of that correction: it fades where yaw is costly
+    clamp: bool = True  # lock joints at a limit that a step pushes out (else: clip only)
 
 
 @dataclass(frozen=True)
@@ -273,9 +305,10 @@ class IKResult:
 
     q: FloatArray  # (B, n) rad, within the joint limits
     position_error: FloatArray  # (B,) m
-    orientation_error: FloatArray  # (B,) rad (0 in position-only mode)
+    orientation_error: FloatArray  # (B,) rad (the tilt with a free yaw; 0: position only)
     iterations: int
     success: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))  # (B,)
+    yaw: FloatArray = field(default_factory=lambda: np.zeros(0))  # (B,) rad left (free yaw)
 
 
 def _orientation_error(r: FloatArray, r_target: FloatArray) -> FloatArray:
@@ -291,37 +324,110 @@ def _orientation_error(r: FloatArray, r_target: FloatArray) -> FloatArray:
     return v * scale[:, None]
 
 
+def _rotation_vectors(v: FloatArray) -> FloatArray:
+    """Rotation matrices (B, 3, 3) of rotation vectors (B, 3) (Rodrigues)."""
+    angle = np.linalg.norm(v, axis=1)
+    k = v / np.maximum(angle, 1e-300)[:, None]
+    kx = np.zeros((len(v), 3, 3))
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    kx[:, 1, 0], kx[:, 2, 0], kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s = np.sin(angle)[:, None, None]
+    c = np.cos(angle)[:, None, None]
+    return np.eye(3) + s * kx + (1.0 - c) * (kx @ kx)
+
+
+def tilt_and_yaw(r: FloatArray, r_held: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Split the orientation error of flange rotations ``r`` (B, 3, 3) against ``r_held``
+    (3, 3) into the tilt (B, 3), the horizontal rotation vector (world) that turns the
+    payload's held-vertical axis back to vertical, and the yaw (B,), the rotation about the
+    world vertical (rad, in (−π, π]) that then remains."""
+    up = r_held.T @ np.array([0.0, 0.0, 1.0])  # the flange-frame axis held vertical
+    a = r @ up  # (B, 3) where it points now
+    axis = np.stack([a[:, 1], -a[:, 0], np.zeros(len(a))], 1)  # a × z
+    s = np.linalg.norm(axis, axis=1)
+    angle = np.arctan2(s, a[:, 2])
+    tilt = axis * np.where(s > 1e-12, angle / np.maximum(s, 1e-300), 0.0)[:, None]
+    m = r_held @ np.swapaxes(_rotation_vectors(tilt) @ r, 1, 2)  # a rotation about z
+    return tilt, np.arctan2(m[:, 1, 0], m[:, 0, 0])
+
+
 def ik_errors(
-    robot: RobotModel, q: FloatArray, target: FloatArray, orientation: bool = True
+    robot: RobotModel,
+    q: FloatArray,
+    target: FloatArray,
+    orientation: bool = True,
+    free_yaw: bool = False,
 ) -> FloatArray:
-    """Task error (B, 6) [position (m); rotation vector (rad)] of q (B, n) against target
-    positions (B, 3) and ``robot.payload_rotation`` (orientation rows 0 when not held)."""
+    """Task error (B, 6) of q (B, n) against target positions (B, 3) and
+    ``robot.payload_rotation``: [position (m); rotation vector (rad)]. With ``free_yaw`` the
+    last three are [tilt_x, tilt_y, yaw] (:func:`tilt_and_yaw`); without ``orientation``
+    they are 0."""
     tf = robot.forward_kinematics(q)[:, -1]
     p = tf[:, :3, :3] @ robot.payload.offset + tf[:, :3, 3]
     e = np.zeros((len(q), 6))
     e[:, :3] = target - p
-    if orientation:
+    if orientation and free_yaw:
+        tilt, yaw = tilt_and_yaw(tf[:, :3, :3], robot.payload_rotation)
+        e[:, 3:5] = tilt[:, :2]
+        e[:, 5] = yaw
+    elif orientation:
         e[:, 3:] = _orientation_error(tf[:, :3, :3], robot.payload_rotation[None])
     return e
 
 
+def _damped_pinv(jac: FloatArray, damping: float) -> FloatArray:
+    """Jᵀ (J Jᵀ + λ² I)⁻¹ (B, n, m) of J (B, m, n)."""
+    m = jac.shape[1]
+    jjt = jac @ np.swapaxes(jac, 1, 2) + damping**2 * np.eye(m)
+    return np.swapaxes(np.linalg.solve(jjt, jac), 1, 2)
+
+
 def dls_step(
-    robot: RobotModel, q: FloatArray, error: FloatArray, settings: IKSettings
+    robot: RobotModel,
+    q: FloatArray,
+    error: FloatArray,
+    settings: IKSettings,
+    free_yaw: bool | None = None,
+    locked: NDArray[np.bool_] | None = None,
 ) -> FloatArray:
     """Joint change (B, n) that reduces the task ``error`` (B, 6), damped least squares:
-    Δq = Jᵀ (J Jᵀ + λ² I)⁻¹ e (+ a null-space posture term when only the position is held)."""
+    Δq = Jᵀ (J Jᵀ + λ² I)⁻¹ e on the task rows, plus a null-space term: the pull toward
+    robot.rest when only the position is held, the yaw correction when the yaw is free.
+    ``locked`` (B, n) joints do not move (their Jacobian columns are dropped)."""
+    free = _free_yaw(robot, settings) if free_yaw is None else free_yaw
     jac = robot.jacobian(q)  # (B, 6, n)
+    if locked is not None:
+        jac = np.where(locked[:, None, :], 0.0, jac)
+    n = robot.n_joints
     if not settings.orientation:
-        jac = jac[:, :3]
-        error = error[:, :3]
-    m = jac.shape[1]
-    jjt = jac @ np.swapaxes(jac, 1, 2) + settings.damping**2 * np.eye(m)
-    dq = np.einsum("bmn,bm->bn", jac, np.linalg.solve(jjt, error[..., None])[..., 0])
-    if not settings.orientation and settings.posture_gain > 0:
-        pinv = np.swapaxes(jac, 1, 2) @ np.linalg.inv(jjt)  # (B, n, m)
-        null = np.eye(robot.n_joints) - pinv @ jac
-        dq += settings.posture_gain * np.einsum("bij,bj->bi", null, robot.rest - q)
-    return dq
+        pinv = _damped_pinv(jac[:, :3], settings.damping)
+        dq = np.einsum("bnm,bm->bn", pinv, error[:, :3])
+        if settings.posture_gain > 0:
+            null = np.eye(n) - pinv @ jac[:, :3]
+            pull = robot.rest - q if locked is None else np.where(locked, 0.0, robot.rest - q)
+            dq += settings.posture_gain * np.einsum("bij,bj->bi", null, pull)
+        return dq
+    if not free:
+        return np.einsum("bnm,bm->bn", _damped_pinv(jac, settings.damping), error)
+    # Free yaw: position and tilt are the task (rows of the world angular velocity about x and
+    # y move the tilt); the yaw (about z) is pulled toward the held one along the exact null
+    # space of those 5 rows (so the pull never disturbs them), damped so that it gives way
+    # where turning the payload would take large motions (near the wrist singularity).
+    task = jac[:, :5]
+    dq = np.einsum("bnm,bm->bn", _damped_pinv(task, settings.damping), error[:, :5])
+    _, sv, vh = np.linalg.svd(task)  # vh (B, n, n)
+    null_row = np.ones((len(q), n), dtype=bool)  # right singular vectors with σ = 0
+    k = min(5, n)
+    null_row[:, :k] = sv[:, :k] <= 1e-9 * np.maximum(sv[:, :1], 1e-300)
+    jz = jac[:, 5]  # (B, n) yaw rate per joint rate
+    c = np.einsum("bkn,bn->bk", vh, jz) * null_row  # (B, n) yaw rate along each null direction
+    d = np.einsum("bk,bkn->bn", c, vh)  # jz projected on the null space
+    want = settings.yaw_gain * error[:, 5] - np.einsum("bn,bn->b", jz, dq)
+    return dq + d * (want / (np.sum(c * c, axis=1) + settings.yaw_damping**2))[:, None]
+
+
+def _free_yaw(robot: RobotModel, settings: IKSettings) -> bool:
+    return bool(robot.free_yaw if settings.free_yaw is None else settings.free_yaw)
 
 
 def solve_ik(
@@ -340,11 +446,17 @@ def solve_ik(
     Δq = Jᵀ (J Jᵀ + λ² I)⁻¹ e on the 6D error [position; rotation vector to
     ``robot.payload_rotation``] (``orientation=True``, the default, the payload keeps its
     orientation), or on the position alone with a null-space pull toward ``robot.rest``
-    (``orientation=False``). Steps are capped at ``max_step`` and q is clipped to the joint
-    limits after every step, so the result always respects them; ``success`` says whether the
-    tolerances were met (a target out of reach leaves the closest configuration found).
+    (``orientation=False``). With ``free_yaw`` (default: ``robot.free_yaw``) the payload keeps
+    its tilt but may turn about the vertical: the task is the position and the tilt, and the
+    yaw is pulled back toward the held one in the task's null space (a payload whose shape does
+    not change under yaw, such as an upright cylinder, loses nothing by it). Steps are capped
+    at ``max_step`` and q is clipped to the joint limits after every step, so the result
+    always respects them; ``success`` says whether the tolerances were met (position and
+    orientation; the tilt with a free yaw). A target out of reach leaves the closest
+    configuration found.
     """
     s = build_settings(IKSettings, settings, **overrides)
+    free = _free_yaw(robot, s) and s.orientation
     x = np.atleast_2d(np.asarray(target, dtype=np.float64))
     if x.ndim != 2 or x.shape[1] != 3 or not np.all(np.isfinite(x)):
         raise RobotError(f"IK targets must be finite with shape (B, 3), got {np.shape(target)}")
@@ -359,25 +471,36 @@ def solve_ik(
             )
         q = np.array(np.broadcast_to(start, (len(x), robot.n_joints)))
     q = robot.clip(q)
+    rows = slice(3, 5) if free else slice(3, 6)
+    yaw_before = np.full(len(x), np.inf)
     it = 0
     for it in range(1, s.iterations + 1):
-        e = ik_errors(robot, q, x, s.orientation)
+        e = ik_errors(robot, q, x, s.orientation, free)
         done = (np.linalg.norm(e[:, :3], axis=1) <= s.tolerance) & (
-            np.linalg.norm(e[:, 3:], axis=1) <= s.orientation_tolerance
+            np.linalg.norm(e[:, rows], axis=1) <= s.orientation_tolerance
         )
+        if free:  # ... and the yaw has settled
+            done &= np.abs(e[:, 5] - yaw_before) <= s.orientation_tolerance
+            yaw_before = e[:, 5]
         if done.all():
             it -= 1
             break
-        dq = dls_step(robot, q, e, s)
+        dq = dls_step(robot, q, e, s, free)
+        # Joints at a limit that the step pushes further out are locked and the step is
+        # solved again without them (joint clamping): the others take up the task.
+        locked = ((q <= robot.lower + 1e-9) & (dq < 0)) | ((q >= robot.upper - 1e-9) & (dq > 0))
+        if s.clamp and locked.any():
+            hit = np.flatnonzero(locked.any(axis=1))
+            dq[hit] = dls_step(robot, q[hit], e[hit], s, free, locked[hit])
         big = np.max(np.abs(dq), axis=1, keepdims=True) / s.max_step
         dq = dq / np.maximum(big, 1.0)
         dq[done] = 0.0
         q = robot.clip(q + dq)
-    e = ik_errors(robot, q, x, s.orientation)
+    e = ik_errors(robot, q, x, s.orientation, free)
     pe = np.linalg.norm(e[:, :3], axis=1)
-    oe = np.linalg.norm(e[:, 3:], axis=1)
+    oe = np.linalg.norm(e[:, rows], axis=1)
     ok = (pe <= s.tolerance) & (oe <= s.orientation_tolerance)
-    return IKResult(q, pe, oe, it, ok)
+    return IKResult(q, pe, oe, it, ok, e[:, 5] if free else np.zeros(len(x)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -412,17 +535,32 @@ def meca500(
     payload_offset: ArrayLike = (0.0165, 0.0, 0.0),
     base_position: ArrayLike = (0.0, 0.0, 0.0),
     rest: ArrayLike = (0.0, 0.3, 0.3, 0.0, -0.6, 0.0),
+    payload_shape: str = "cylinder",
+    free_yaw: bool | None = None,
 ) -> RobotModel:
-    """The Mecademic Meca500 R3 holding a payload box (size, centre offset in the flange frame,
-    m) with its base frame (the centre of the bottom plate) at ``base_position`` (world, m).
+    """The Mecademic Meca500 R3 holding a payload (``payload_shape`` "cylinder": an upright can
+    of diameter ``payload_size[0]`` and height ``payload_size[2]``; "box": a box of those side
+    lengths) centred at ``payload_offset`` in the flange frame (m), with its base frame (the
+    centre of the bottom plate) at ``base_position`` (world, m).
 
-    The payload is held at the flange orientation of q = 0 (tool axis along world +x), which IK
-    keeps fixed. ``rest`` is the IK starting posture (rad).
+    The payload is held at the flange orientation of q = 0 (tool axis along world +x). IK keeps
+    that orientation, up to a turn about the vertical when ``free_yaw`` (default: for the
+    cylinder, whose shape the turn does not change): the freedom lets the tracker pass the
+    wrist singularity and work along joint limits. ``rest`` is the IK starting posture (rad).
     """
     size = np.asarray(payload_size, dtype=np.float64).reshape(3)
     offset = np.asarray(payload_offset, dtype=np.float64).reshape(3)
     if np.any(size <= 0) or not np.all(np.isfinite(size)):
         raise RobotError(f"payload size must be finite and > 0, got {size.tolist()}")
+    if payload_shape not in PAYLOAD_SHAPES:
+        raise RobotError(
+            f"payload shape must be one of {', '.join(PAYLOAD_SHAPES)}, got {payload_shape!r}"
+        )
+    if payload_shape == "cylinder" and size[0] != size[1]:
+        raise RobotError(
+            f"a cylindrical payload has one diameter: payload_size[0] == payload_size[1], got "
+            f"{size.tolist()}"
+        )
     joints = [
         Joint(n, np.array(o), np.array(a), lo, hi, v) for n, o, a, lo, hi, v in MECA500_JOINTS
     ]
@@ -436,14 +574,16 @@ def meca500(
         "meca500",
         joints,
         links,
-        Payload(size, offset),
+        Payload(size, offset, payload_shape),
         T_world_base=tb,
         payload_rotation=np.eye(3),
         rest=rest,
+        free_yaw=payload_shape == "cylinder" if free_yaw is None else free_yaw,
     )
 
 
 __all__ = [
+    "PAYLOAD_SHAPES",
     "IKResult",
     "IKSettings",
     "Joint",
@@ -454,4 +594,5 @@ __all__ = [
     "ik_errors",
     "meca500",
     "solve_ik",
+    "tilt_and_yaw",
 ]

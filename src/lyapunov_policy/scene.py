@@ -159,8 +159,9 @@ _TOP_KEYS = {
     "seds",
 }
 _REQUIRED = ("dimension", "goal", "lower", "upper", "velocity_limit", "safety_distance", "robot")
-_HULL_KEYS = {"vertices", "box", "name", "reference"}
+_HULL_KEYS = {"vertices", "box", "cylinder", "name", "reference"}
 _BOX_KEYS = {"center", "size", "angle", "rpy"}
+_CYLINDER_KEYS = {"center", "radius", "height", "sides"}
 _SECTION_KEYS: dict[str, type] = {
     "demonstrations": DemonstrationSettings,
     "evaluation": EvaluationSettings,
@@ -214,14 +215,34 @@ def _number(ctx: _Ctx, key: str, value: Any, positive: bool = True) -> float:
 
 def _hull(ctx: _Ctx, key: str, table: Any, d: int, default_name: str) -> ConvexHull:
     if not isinstance(table, dict):
-        raise ctx.err(key, "expected a table with 'vertices' or 'box'")
+        raise ctx.err(key, "expected a table with 'vertices', 'box' or 'cylinder'")
     _check_keys(ctx, table, _HULL_KEYS, f"{key}.")
     name = str(table.get("name", default_name))
-    has_v, has_b = "vertices" in table, "box" in table
-    if has_v == has_b:
-        raise ctx.err(key, "give exactly one of 'vertices' or 'box'")
+    shapes = [k for k in ("vertices", "box", "cylinder") if k in table]
+    if len(shapes) != 1:
+        raise ctx.err(key, "give exactly one of 'vertices', 'box' or 'cylinder'")
     try:
-        if has_v:
+        if shapes[0] == "cylinder":
+            cyl = table["cylinder"]
+            if d != 3:
+                raise ctx.err(f"{key}.cylinder", "cylinders are 3D shapes (upright, axis along z)")
+            if not isinstance(cyl, dict):
+                raise ctx.err(f"{key}.cylinder", "expected a table {center, radius, height, sides}")
+            _check_keys(ctx, cyl, _CYLINDER_KEYS, f"{key}.cylinder.")
+            for req in ("center", "radius", "height"):
+                if req not in cyl:
+                    raise ctx.err(f"{key}.cylinder.{req}", "missing")
+            sides = cyl.get("sides", 32)
+            if not isinstance(sides, int) or isinstance(sides, bool) or sides < 3:
+                raise ctx.err(f"{key}.cylinder.sides", f"expected an integer >= 3, got {sides!r}")
+            hull = ConvexHull.cylinder(
+                _vector(ctx, f"{key}.cylinder.center", cyl["center"], 3),
+                _number(ctx, f"{key}.cylinder.radius", cyl["radius"]),
+                _number(ctx, f"{key}.cylinder.height", cyl["height"]),
+                sides,
+                name=name,
+            )
+        elif shapes[0] == "vertices":
             verts = table["vertices"]
             if not isinstance(verts, list) or not all(isinstance(v, list) for v in verts):
                 raise ctx.err(f"{key}.vertices", "expected a list of points")

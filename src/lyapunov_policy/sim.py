@@ -9,8 +9,10 @@ MJCF from the project's robot model (one convex mesh per link hull and the paylo
 scene's obstacle hulls; it never reads a robot description file.
 
 :func:`track` runs any task-space :class:`~lyapunov_policy.policy.Policy` through IK, with an
-optional push of the payload mid-rollout; :func:`write_gif` and :func:`render_rollout` make an
-animation (headless: ``MUJOCO_GL=egl`` first, then ``osmesa``).
+optional push of the payload mid-rollout, while a :class:`LinkGuard` keeps the links (which
+the obstacle module does not see) off the obstacles; :func:`write_gif` and
+:func:`render_rollout` make an animation (headless: ``MUJOCO_GL=egl`` first, then
+``osmesa``).
 
 Contacts that are part of the robot's own design are not reported: robot self-contacts, the
 base link (fixed, resting on the table) and the links touching obstacles listed in
@@ -34,7 +36,7 @@ from .errors import LyapunovPolicyError
 from .geometry import ConvexHull, signed_distance
 from .io import atomic_path
 from .policy import Policy
-from .robot import IKSettings, RobotModel, solve_ik
+from .robot import IKSettings, RobotModel, solve_ik, tilt_and_yaw
 from .scene import Scene
 from .settings import build_settings
 
@@ -539,6 +541,10 @@ class TrackSettings:
     ik_damping: float = 1e-3  # λ of the damped least squares of the tracking steps
     perturb_step: int | None = None  # step at which the payload is pushed (None: never)
     perturbation: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the push, m (world)
+    link_guard: bool = True  # keep every link off the obstacles (velocity damper, see LinkGuard)
+    guard_distance: float = 0.002  # clearance the links keep, m
+    guard_activation: float = 0.02  # pairs closer than this get a constraint, m
+    guard_gain: float = 0.5  # share of the gap to guard_distance a link may close per step
 
 
 @dataclass
@@ -582,6 +588,90 @@ def _free_pushes(scene: Scene, p: FloatArray, push: FloatArray) -> FloatArray:
     return out
 
 
+class LinkGuard:
+    """Keeps the arm's links off the obstacles while it tracks a task-space policy.
+
+    The obstacle module modulates the payload's velocity only (as in the paper); the links are
+    the tracker's job. Each step, every (link, obstacle) pair whose axis-aligned bounds come
+    within ``activation`` gets its exact signed distance d, normal n and witness point p from
+    coal, and the joint step Δq must satisfy the velocity damper of Faverjon & Tournassoud
+    (1987), linearised: nᵀ J_p(q) Δq ≥ −ξ (d − d_s) — a link may close at most the share ξ of
+    its gap to d_s per step, and moves away when it is closer than d_s. A step that breaks a
+    constraint is corrected by the smallest joint change that meets the violated ones (a
+    min-norm projection, repeated while new ones break); the payload then lags its via point
+    and the policy carries on from where it is. Pairs of a link with one of ``own`` obstacles
+    (the robot's own base box) are not guarded, as the simulator does not count them.
+    """
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        scene: Scene,
+        distance: float = 0.002,
+        activation: float = 0.02,
+        gain: float = 0.5,
+        own: Sequence[str] = ("robot_base",),
+    ) -> None:
+        if not (0.0 <= distance < activation and 0.0 < gain <= 1.0):
+            raise SimulationError(
+                f"link guard needs 0 <= distance < activation and 0 < gain <= 1, got "
+                f"distance={distance}, activation={activation}, gain={gain}"
+            )
+        self.robot, self.distance, self.activation, self.gain = robot, distance, activation, gain
+        keep = [j for j, o in enumerate(scene.obstacles) if o.name not in set(own)]
+        self.obstacles = [scene.obstacles[j].hull for j in keep]
+        w = [h.world_vertices for h in self.obstacles]
+        self.lo = np.array([v.min(axis=0) for v in w]).reshape(-1, 3)  # (J, 3)
+        self.hi = np.array([v.max(axis=0) for v in w]).reshape(-1, 3)
+
+    def __call__(self, q: FloatArray, dq: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
+        """The joint steps dq (B, n) from q (B, n), corrected to meet every link's damper, and
+        (B,) which of them the guard changed."""
+        r, n = self.robot, self.robot.n_joints
+        changed = np.zeros(len(q), dtype=bool)
+        if not self.obstacles or len(q) == 0:
+            return dq, changed
+        tf = r.forward_kinematics(q)  # (B, n+1, 4, 4)
+        verts = r.link_vertices(q)[1 : n + 1]  # links 1..n, each (B, v, 3)
+        lo = np.stack([v.min(axis=1) for v in verts], 1)  # (B, n, 3)
+        hi = np.stack([v.max(axis=1) for v in verts], 1)
+        gap = np.maximum(
+            np.maximum(self.lo[None, None] - hi[:, :, None], lo[:, :, None] - self.hi[None, None]),
+            0.0,
+        )  # (B, n, J, 3)
+        near = np.linalg.norm(gap, axis=3) < self.activation  # a lower bound on the distance
+        out = dq.copy()
+        axes = np.stack([tf[:, m + 1, :3, :3] @ r.joints[m].axis for m in range(n)], 1)  # (B, n, 3)
+        for b in np.flatnonzero(near.any(axis=(1, 2))):
+            rows, bounds = [], []
+            for k, j in zip(*np.nonzero(near[b]), strict=True):
+                link = r.links[k + 1].at(tf[b, k + 1, :3, 3], tf[b, k + 1, :3, :3])
+                c = signed_distance(link, self.obstacles[j])
+                if c.distance >= self.activation:
+                    continue
+                # n · (velocity of the witness point): joint m moves it by z_m × (p − o_m).
+                lever = c.point_a - tf[b, 1 : k + 2, :3, 3]  # (k+1, 3)
+                row = np.zeros(n)
+                row[: k + 1] = np.einsum("mi,mi->m", axes[b, : k + 1], np.cross(lever, c.normal))
+                rows.append(row)
+                bounds.append(-self.gain * (c.distance - self.distance))
+            if rows:
+                a, beta = np.array(rows), np.array(bounds)
+                step = out[b]
+                active = a @ step < beta - 1e-12
+                changed[b] = bool(active.any())
+                for _ in range(len(rows)):
+                    if not active.any():
+                        break
+                    av = a[active]
+                    step = step + av.T @ np.linalg.solve(
+                        av @ av.T + 1e-12 * np.eye(len(av)), beta[active] - av @ step
+                    )
+                    active |= a @ step < beta - 1e-9
+                out[b] = step
+        return out, changed
+
+
 def _limit_joint_step(robot: RobotModel, q: FloatArray, q_new: FloatArray, dt: float) -> FloatArray:
     """q_new (B, n) moved back toward q (B, n) so that no joint exceeds its top speed (each
     row's direction kept)."""
@@ -601,8 +691,10 @@ def track(
 
     Each step reads the payload position p from the simulator, asks the policy for v(p), and
     tracks the via point p + v·dt with a few damped least-squares IK iterations warm-started at
-    the current joints (payload orientation held, joint limits respected), then limits the
-    joint change to the joint speeds. With ``perturb_step`` the payload is pushed by
+    the current joints (payload orientation held, up to a turn about the vertical when
+    ``robot.free_yaw``; joint limits respected), lets the :class:`LinkGuard` correct the step
+    so that no link closes in on an obstacle (``link_guard``), then limits the joint change to
+    the joint speeds. With ``perturb_step`` the payload is pushed by
     ``perturbation`` (m) at that step: the arm is moved there by IK at once (a push is not
     bound by the joint speeds) and the policy resumes from wherever the push left it. This is
     :func:`track_batch` for one start, with the whole joint path kept.
@@ -643,6 +735,8 @@ class BatchTrackResult:
     pushes: FloatArray | None = None  # (B, 3) m, the push each run got (NaN: none)
     targets: FloatArray | None = None  # (T+1, B, 3) m, via points sent to IK (record=True)
     joints: FloatArray | None = None  # (T+1, B, n) rad, the joint path (record=True)
+    guarded_steps: NDArray[np.int64] | None = None  # (B,) steps the link guard changed
+    max_yaw: FloatArray | None = None  # (B,) largest |yaw| of the payload (free yaw), rad
 
     def __len__(self) -> int:
         return len(self.starts)
@@ -669,6 +763,12 @@ class BatchTrackResult:
             "contacts_by_part": self.contact_counts(),
             "median_steps": float(np.median(self.steps)) if len(self) else 0.0,
             "max_tracking_error_m": float(self.max_tracking_error.max()) if len(self) else 0.0,
+            "runs_guarded": int(np.count_nonzero(self.guarded_steps))
+            if self.guarded_steps is not None
+            else 0,
+            "max_yaw_deg": float(np.degrees(self.max_yaw.max()))
+            if self.max_yaw is not None and len(self)
+            else 0.0,
             "wall_time_s": self.wall_time,
         }
 
@@ -717,7 +817,14 @@ def track_batch(
         raise SimulationError("track_batch: starts contain NaN or infinite values")
     B = len(x0)
     ik_full = IKSettings()  # placing the arm (start, push): converge tightly
-    init = solve_ik(robot, x0, settings=ik_full)
+    # The arm starts with the payload at its held orientation where it can (the demonstrations'
+    # start configurations); a free yaw takes over where it cannot.
+    init = solve_ik(robot, x0, settings=ik_full, free_yaw=False)
+    if robot.free_yaw and not init.success.all():
+        miss = ~init.success
+        again = solve_ik(robot, x0[miss], q0=init.q[miss], settings=ik_full)
+        init.q[miss], init.success[miss] = again.q, again.success
+        init.position_error[miss] = again.position_error
     if not init.success.all():
         bad = int(np.flatnonzero(~init.success)[0])
         raise SimulationError(
@@ -725,6 +832,11 @@ def track_batch(
             f"{x0[bad].tolist()} (IK error {init.position_error[bad]:.3g} m)"
         )
     ik_step = IKSettings(damping=s.ik_damping, iterations=s.ik_iterations, tolerance=1e-9)
+    guard = (
+        LinkGuard(robot, scene, s.guard_distance, s.guard_activation, s.guard_gain)
+        if s.link_guard
+        else None
+    )
     goal = np.asarray(policy.goal, dtype=np.float64)
     if perturbations is None:
         push = np.broadcast_to(np.asarray(s.perturbation, dtype=np.float64).reshape(3), (B, 3))
@@ -751,6 +863,15 @@ def track_batch(
     jpath = [q.copy()] if record else []
     n_steps = np.zeros(B, dtype=np.int64)
     worst = np.zeros(B)
+    guarded = np.zeros(B, dtype=np.int64)
+    yaw = np.zeros(B)
+
+    def turned(idx: NDArray[np.intp]) -> None:
+        if robot.free_yaw:
+            r = robot.flange(q[idx])[:, :3, :3]
+            yaw[idx] = np.maximum(yaw[idx], np.abs(tilt_and_yaw(r, robot.payload_rotation)[1]))
+
+    turned(np.arange(B))
     done = np.linalg.norm(p - goal, axis=1) <= tol
     k = 0
     while k < steps and not done.all():
@@ -769,10 +890,15 @@ def track_batch(
             target = pa + v * dt
             q_new = solve_ik(robot, target, q0=qa, settings=ik_step).q
             q_new = _limit_joint_step(robot, qa, q_new, dt)
+            if guard is not None:
+                dq, changed = guard(qa, q_new - qa)
+                q_new = _limit_joint_step(robot, qa, qa + dq, dt)
+                guarded[idx] += changed
         q[idx] = q_new
         k += 1
         observe(idx, k)
         worst[idx] = np.maximum(worst[idx], np.linalg.norm(p[idx] - target, axis=1))
+        turned(idx)
         n_steps[idx] = k
         done[idx] = np.linalg.norm(p[idx] - goal, axis=1) <= tol
         path.append(p.copy())
@@ -793,6 +919,8 @@ def track_batch(
         applied,
         np.array(via) if record else None,
         np.array(jpath) if record else None,
+        guarded,
+        yaw,
     )
 
 
@@ -873,6 +1001,7 @@ def robot_clearance(
 __all__ = [
     "BACKENDS",
     "BatchTrackResult",
+    "LinkGuard",
     "MujocoSimulator",
     "PybulletSimulator",
     "SimContact",

@@ -449,11 +449,12 @@ def solve_ik(
     (``orientation=False``). With ``free_yaw`` (default: ``robot.free_yaw``) the payload keeps
     its tilt but may turn about the vertical: the task is the position and the tilt, and the
     yaw is pulled back toward the held one in the task's null space (a payload whose shape does
-    not change under yaw, such as an upright cylinder, loses nothing by it). Steps are capped
-    at ``max_step`` and q is clipped to the joint limits after every step, so the result
-    always respects them; ``success`` says whether the tolerances were met (position and
-    orientation; the tilt with a free yaw). A target out of reach leaves the closest
-    configuration found.
+    not change under yaw, such as an upright cylinder, loses nothing by it). A joint at its
+    limit that a step pushes further out is locked and the step solved again with the others
+    (``clamp``). Steps are capped at ``max_step`` and q is clipped to the joint limits after
+    every step, so the result always respects them; ``success`` says whether the tolerances
+    were met (position and orientation; the tilt with a free yaw). A target out of reach
+    leaves the closest configuration found.
     """
     s = build_settings(IKSettings, settings, **overrides)
     free = _free_yaw(robot, s) and s.orientation

@@ -9,28 +9,7 @@ from lyapunov_policy import __version__, load_demonstrations, load_scene, parse_
 from lyapunov_policy.cli import main
 from lyapunov_policy.collect import CollectionError, collect, select_starts
 from lyapunov_policy.trajopt import NO_PATH, StartError, TrajOptError, get_planner
-
-# A wall from the bottom to the top: starts on the left cannot reach the goal.
-DIVIDED = """
-name = "divided"
-dimension = 2
-goal = [0.9, 0.5]
-lower = [0.0, 0.0]
-upper = [1.0, 1.0]
-velocity_limit = 0.5
-safety_distance = 0.02
-
-[robot]
-vertices = [[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]]
-
-[[obstacles]]
-name = "divider"
-box = { center = [0.5, 0.5], size = [0.1, 1.2] }
-
-[demonstrations]
-grid_step = 0.2
-via_points = 20
-"""
+from scenes import DIVIDED
 
 
 def dense_clearance(scene, positions, per_segment=50):

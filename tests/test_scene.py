@@ -80,38 +80,42 @@ def test_parse_all_keys(tmp_path):
             assert d[i, j] == pytest.approx(signed_distance(scene.robot.at(xi), o.hull).distance)
 
 
-def test_3d_scene_with_rpy_box(tmp_path):
-    text = """
-    dimension = 3
-    goal = [0.5, 0.5, 0.1]
-    lower = [0, 0, 0]
-    upper = [1, 1, 1]
-    velocity_limit = [0.2, 0.2, 0.1]
-    safety_distance = 0.01
-    [robot]
-    box = { center = [0, 0, 0], size = [0.05, 0.05, 0.05] }
-    [[obstacles]]
-    name = "shelf"
-    box = { center = [0.5, 0.5, 0.5], size = [0.6, 0.6, 0.05], rpy = [0.0, 0.0, 0.3] }
-    """
-    scene = load_scene(write(tmp_path, text))
-    assert scene.dimension == 3 and len(scene.obstacles) == 1
-    assert scene.min_distance([[0.5, 0.5, 0.5]])[0] < 0
-
-
-CYLINDER_3D = """
+HEADER_3D = """
 dimension = 3
 goal = [0.5, 0.5, 0.1]
 lower = [0, 0, 0]
 upper = [1, 1, 1]
 velocity_limit = [0.2, 0.2, 0.1]
 safety_distance = 0.01
+"""
+
+
+def test_3d_scene_with_rpy_box(tmp_path):
+    text = (
+        HEADER_3D
+        + """
+[robot]
+box = { center = [0, 0, 0], size = [0.05, 0.05, 0.05] }
+[[obstacles]]
+name = "shelf"
+box = { center = [0.5, 0.5, 0.5], size = [0.6, 0.6, 0.05], rpy = [0.0, 0.0, 0.3] }
+"""
+    )
+    scene = load_scene(write(tmp_path, text))
+    assert scene.dimension == 3 and len(scene.obstacles) == 1
+    assert scene.min_distance([[0.5, 0.5, 0.5]])[0] < 0
+
+
+CYLINDER_3D = (
+    HEADER_3D
+    + """
 [robot]
 cylinder = { center = [0, 0, 0], radius = 0.02, height = 0.04, sides = 16 }
 [[obstacles]]
 name = "post"
 cylinder = { center = [0.2, 0.5, 0.5], radius = 0.1, height = 1.0 }
 """
+)
 
 
 def test_3d_scene_with_cylinders(tmp_path):

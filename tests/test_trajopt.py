@@ -18,28 +18,7 @@ from lyapunov_policy.trajopt import (
     trajopt_settings,
     verify_trajectory,
 )
-
-# A wall from the bottom to the top splits this workspace: the left half cannot reach the goal.
-DIVIDED = """
-name = "divided"
-dimension = 2
-goal = [0.9, 0.5]
-lower = [0.0, 0.0]
-upper = [1.0, 1.0]
-velocity_limit = 0.5
-safety_distance = 0.02
-
-[robot]
-vertices = [[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]]
-
-[[obstacles]]
-name = "divider"
-box = { center = [0.5, 0.5], size = [0.1, 1.2] }
-
-[demonstrations]
-grid_step = 0.2
-via_points = 20
-"""
+from scenes import DIVIDED
 
 BOX3D = """
 name = "box3d"

@@ -25,6 +25,7 @@ import hashlib
 import json
 import platform
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -338,9 +339,23 @@ def reproduce(
     if guarantees is not None:
         metrics["guarantees"] = guarantees
         metrics["settings"]["guarantees"] = guarantees["settings"]
+    return write_results(out, sc, metrics, evaluations, files, render_report, progress)
+
+
+def write_results(
+    out: Path,
+    scene: Scene,
+    metrics: dict[str, Any],
+    evaluations: dict[str, Evaluation],
+    files: list[Path],
+    render: Callable[[Scene, dict[str, Any], list[str]], str],
+    progress: bool,
+) -> ReproduceResult:
+    """Write ``metrics.json`` and the report ``render`` makes of it (``report.md``), both
+    atomically, and return the run's :class:`ReproduceResult`."""
     write_text(out / "metrics.json", json.dumps(metrics, indent=2, default=_json_default))
     files.append(out / "metrics.json")
-    write_text(out / "report.md", render_report(sc, metrics, [f.name for f in files]))
+    write_text(out / "report.md", render(scene, metrics, [f.name for f in files]))
     files.append(out / "report.md")
     _say(f"done: {out / 'report.md'}", progress)
     return ReproduceResult(out, metrics, evaluations, files)

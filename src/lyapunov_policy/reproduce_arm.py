@@ -27,7 +27,6 @@ Stages (each timed, each printed as it runs):
 
 from __future__ import annotations
 
-import json
 import platform
 import time
 from dataclasses import dataclass, field
@@ -41,19 +40,19 @@ from . import __version__
 from .dataset import Demonstrations, load_demonstrations
 from .errors import LyapunovPolicyError, SceneError
 from .evaluation import EvaluateSettings, Evaluation
-from .io import atomic_path, write_text
+from .io import atomic_path
 from .policy import Policy
 from .reproduce import (
     LYAPUNOV_DEFAULTS,
     METHODS,
     ReproduceResult,
     ReproduceSettings,
-    _json_default,
     _load_state,
     _say,
     evaluate_methods,
     mse_and_value_figures,
     train_methods,
+    write_results,
 )
 from .robot import RobotModel, meca500
 from .scene import Scene, load_scene
@@ -445,12 +444,7 @@ def reproduce_arm(
             "perturb_step": s.perturb_step,
         },
     }
-    write_text(out / "metrics.json", json.dumps(metrics, indent=2, default=_json_default))
-    files.append(out / "metrics.json")
-    write_text(out / "report.md", render_arm_report(sc, metrics, [f.name for f in files]))
-    files.append(out / "report.md")
-    _say(f"done in {times['total_s']:.0f} s: {out / 'report.md'}", progress)
-    return ReproduceResult(out, metrics, evaluations, files)
+    return write_results(out, sc, metrics, evaluations, files, render_arm_report, progress)
 
 
 def _figures(

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
 
 from .errors import GeometryError, LyapunovPolicyError
 from .geometry import ConvexHull
@@ -204,10 +205,11 @@ class RobotModel:
         t = self.flange(q)
         return t[..., :3, :3] @ self.payload.offset + t[..., :3, 3]
 
-    def link_vertices(self, q: ArrayLike) -> list[FloatArray]:
-        """World vertices of every hull: n + 2 arrays (B, v_k, 3): base, links 1..n, payload."""
+    def link_vertices(self, q: ArrayLike, frames: FloatArray | None = None) -> list[FloatArray]:
+        """World vertices of every hull: n + 2 arrays (B, v_k, 3): base, links 1..n, payload.
+        ``frames`` is :meth:`forward_kinematics` of q when the caller has it already."""
         qa, _ = self._q(q)
-        tf = self.forward_kinematics(qa)  # (B, n+1, 4, 4)
+        tf = self.forward_kinematics(qa) if frames is None else frames  # (B, n+1, 4, 4)
         out = []
         for k, h in enumerate(self.links):
             out.append(h.vertices @ np.swapaxes(tf[:, k, :3, :3], 1, 2) + tf[:, k, None, :3, 3])
@@ -324,18 +326,6 @@ def _orientation_error(r: FloatArray, r_target: FloatArray) -> FloatArray:
     return v * scale[:, None]
 
 
-def _rotation_vectors(v: FloatArray) -> FloatArray:
-    """Rotation matrices (B, 3, 3) of rotation vectors (B, 3) (Rodrigues)."""
-    angle = np.linalg.norm(v, axis=1)
-    k = v / np.maximum(angle, 1e-300)[:, None]
-    kx = np.zeros((len(v), 3, 3))
-    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    kx[:, 1, 0], kx[:, 2, 0], kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    s = np.sin(angle)[:, None, None]
-    c = np.cos(angle)[:, None, None]
-    return np.eye(3) + s * kx + (1.0 - c) * (kx @ kx)
-
-
 def tilt_and_yaw(r: FloatArray, r_held: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Split the orientation error of flange rotations ``r`` (B, 3, 3) against ``r_held``
     (3, 3) into the tilt (B, 3), the horizontal rotation vector (world) that turns the
@@ -347,7 +337,8 @@ def tilt_and_yaw(r: FloatArray, r_held: FloatArray) -> tuple[FloatArray, FloatAr
     s = np.linalg.norm(axis, axis=1)
     angle = np.arctan2(s, a[:, 2])
     tilt = axis * np.where(s > 1e-12, angle / np.maximum(s, 1e-300), 0.0)[:, None]
-    m = r_held @ np.swapaxes(_rotation_vectors(tilt) @ r, 1, 2)  # a rotation about z
+    untilted = Rotation.from_rotvec(tilt).as_matrix() @ r
+    m = r_held @ np.swapaxes(untilted, 1, 2)  # a rotation about z
     return tilt, np.arctan2(m[:, 1, 0], m[:, 0, 0])
 
 

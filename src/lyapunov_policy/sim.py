@@ -632,7 +632,7 @@ class LinkGuard:
         if not self.obstacles or len(q) == 0:
             return dq, changed
         tf = r.forward_kinematics(q)  # (B, n+1, 4, 4)
-        verts = r.link_vertices(q)[1 : n + 1]  # links 1..n, each (B, v, 3)
+        verts = r.link_vertices(q, tf)[1 : n + 1]  # links 1..n, each (B, v, 3)
         lo = np.stack([v.min(axis=1) for v in verts], 1)  # (B, n, 3)
         hi = np.stack([v.max(axis=1) for v in verts], 1)
         gap = np.maximum(
@@ -640,9 +640,14 @@ class LinkGuard:
             0.0,
         )  # (B, n, J, 3)
         near = np.linalg.norm(gap, axis=3) < self.activation  # a lower bound on the distance
+        runs = np.flatnonzero(near.any(axis=(1, 2)))
+        if runs.size == 0:
+            return dq, changed
         out = dq.copy()
-        axes = np.stack([tf[:, m + 1, :3, :3] @ r.joints[m].axis for m in range(n)], 1)  # (B, n, 3)
-        for b in np.flatnonzero(near.any(axis=(1, 2))):
+        axes = np.zeros((len(q), n, 3))  # joint axes (world) of the runs near an obstacle
+        for m in range(n):
+            axes[runs, m] = tf[runs, m + 1, :3, :3] @ r.joints[m].axis
+        for b in runs:
             rows, bounds = [], []
             for k, j in zip(*np.nonzero(near[b]), strict=True):
                 link = r.links[k + 1].at(tf[b, k + 1, :3, 3], tf[b, k + 1, :3, :3])

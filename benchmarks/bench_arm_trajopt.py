@@ -2,7 +2,7 @@
 rate and where the time goes, with the CasADi-differentiated NLP as the reference, measured in
 the same run.
 
-Runs :func:`lyapunov_policy.arm_trajopt.collect_arm` on ``--starts`` evenly spread reachable
+Runs :func:`lyapunov_policy.arm.trajopt.collect_arm` on ``--starts`` evenly spread reachable
 starts (of ≈1284) with ``--workers`` processes and with one, then the reference formulation
 (``derivatives="casadi"``: CasADi differentiates the whole NLP on every solve, as before the
 assembled block derivatives) on the first ``--reference-starts`` of them with one worker. The
@@ -29,9 +29,10 @@ import time
 import numpy as np
 
 from lyapunov_policy import load_scene
-from lyapunov_policy.arm_trajopt import ArmPlanner, collect_arm, reachable_starts
-from lyapunov_policy.collect import select_starts
-from lyapunov_policy.robot import meca500
+from lyapunov_policy.arm.collect import collect_arm
+from lyapunov_policy.arm.robot import meca500
+from lyapunov_policy.arm.trajopt import ArmPlanner, reachable_starts
+from lyapunov_policy.demos.collect import select_starts
 
 TARGET_DEMOS, TARGET_WALL = 1200, 15 * 60.0  # demonstrations, s on 2 workers
 

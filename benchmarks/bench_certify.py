@@ -4,7 +4,8 @@ For a policy file (default: a randomly initialised Table A1 network, which V ≈
 makes easy), each depth and each cell bound (``taylor``: second-order forms, the default;
 ``interval``: first-order IBP), prints the certified fraction of the free cells and its lower
 bound (boundary cells counted as free), ρ, the leaf counts and the wall time of
-:func:`~lyapunov_policy.certify.certify`, quoted against a baseline measured in the same run:
+:func:`~lyapunov_policy.guarantees.certify.certify`, quoted against a baseline measured in the same
+run:
 a float64 point evaluation of V and ∇V (the policy's own batch kernel) at as many points as
 cells the certificate evaluated. Then one falsifier run (``--falsify``).
 
@@ -22,9 +23,9 @@ import numpy as np
 import torch
 
 from lyapunov_policy import load_policy, load_scene
-from lyapunov_policy.certify import certify
-from lyapunov_policy.falsify import falsify
-from lyapunov_policy.lyapunov import LyapunovNet, LyapunovPolicy
+from lyapunov_policy.guarantees.certify import certify
+from lyapunov_policy.guarantees.falsify import falsify
+from lyapunov_policy.learning.lyapunov import LyapunovNet, LyapunovPolicy
 from lyapunov_policy.policy import SpeedProfile
 
 

@@ -18,7 +18,7 @@ import time
 import coal
 import numpy as np
 
-from lyapunov_policy.geometry import ConvexHull, TranslationalClearance, signed_distance
+from lyapunov_policy.scene.geometry import ConvexHull, TranslationalClearance, signed_distance
 
 
 def polygon(n, radius, center, d):

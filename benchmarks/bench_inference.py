@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from lyapunov_policy import load_policy
-from lyapunov_policy.lyapunov import LyapunovNet, LyapunovPolicy
+from lyapunov_policy.learning.lyapunov import LyapunovNet, LyapunovPolicy
 from lyapunov_policy.policy import SpeedProfile
 
 

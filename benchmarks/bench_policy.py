@@ -8,7 +8,8 @@ NumPy per obstacle), all in the same run. Batched: a rollout of N starts × T st
 still queries every obstacle distance for its collision bookkeeping). Targets: ≤ 100 µs per
 single-state step; ≤ 30 s for 10⁴ × 500 on 2 cores.
 
-The policy is a randomly initialised 2D :class:`lyapunov_policy.lyapunov.LyapunovPolicy` when
+The policy is a randomly initialised 2D :class:`lyapunov_policy.learning.lyapunov.LyapunovPolicy`
+when
 that module imports (Table A1 widths), else :class:`AttractorPolicy`; the table says which.
 
     python benchmarks/bench_policy.py [--obstacles 6] [--starts 10000] [--steps 500] [--quick]
@@ -23,11 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from lyapunov_policy.geometry import signed_distance
-from lyapunov_policy.modulation import ModulatedPolicy, avoid, clearance_kernel
+from lyapunov_policy.avoidance.modulation import ModulatedPolicy, avoid, clearance_kernel
+from lyapunov_policy.evaluation.rollout import rollout
 from lyapunov_policy.policy import AttractorPolicy, Policy, SpeedProfile
-from lyapunov_policy.rollout import rollout
-from lyapunov_policy.scene import Scene, parse_scene
+from lyapunov_policy.scene.geometry import signed_distance
+from lyapunov_policy.scene.scene import Scene, parse_scene
 
 
 def bench_scene(n_obstacles: int) -> Scene:
@@ -70,7 +71,7 @@ def make_policy(scene: Scene, attractor: bool = False) -> tuple[Policy, str]:
     try:
         import torch
 
-        from lyapunov_policy.lyapunov import LyapunovNet, LyapunovPolicy
+        from lyapunov_policy.learning.lyapunov import LyapunovNet, LyapunovPolicy
     except ImportError:
         return AttractorPolicy(scene.goal, speed), "AttractorPolicy"
     torch.manual_seed(0)
@@ -118,15 +119,15 @@ class Timed(Policy):
     def __init__(self, inner: Policy) -> None:
         self.inner, self.goal, self.seconds = inner, inner.goal, 0.0
 
-    def _velocity(self, x: np.ndarray) -> np.ndarray:
+    def batch_velocity(self, x: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()
-        v = self.inner._velocity(x)
+        v = self.inner.batch_velocity(x)
         self.seconds += time.perf_counter() - t0
         return v
 
-    def _value(self, x: np.ndarray) -> np.ndarray:
+    def batch_value(self, x: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()
-        v = self.inner._value(x)
+        v = self.inner.batch_value(x)
         self.seconds += time.perf_counter() - t0
         return v
 

@@ -8,7 +8,7 @@ on the training ones, and the distance from the compute floor: the FLOPs of one 
 by this CPU's matrix-multiply rate, both measured in the same run. SEDS
 (``training.train(method="seds")``) is fitted to the same data for comparison when available.
 
-Demonstrations come from ``lyapunov_policy.collect.collect(load_scene(name))`` and are cached
+Demonstrations come from ``lyapunov_policy.demos.collect.collect(load_scene(name))`` and are cached
 in ``--cache`` (default ``results/bench``) so that later runs skip the trajectory optimization.
 
     python benchmarks/bench_training.py [--scenes hallway cross] [--no-seds] [--threads 2]
@@ -29,8 +29,8 @@ import numpy as np
 import torch
 
 from lyapunov_policy import Demonstrations, load_demonstrations, load_scene
-from lyapunov_policy.lyapunov import fit_lyapunov
-from lyapunov_policy.training import train
+from lyapunov_policy.learning.lyapunov import fit_lyapunov
+from lyapunov_policy.learning.train import train
 
 TARGET_S = {"hallway": 60.0, "cross": 300.0}
 
@@ -40,9 +40,9 @@ def demonstrations(scene_name: str, cache: Path) -> Demonstrations | None:
     if path.is_file():
         return load_demonstrations(path)
     try:
-        from lyapunov_policy.collect import collect
+        from lyapunov_policy.demos.collect import collect
     except ImportError as exc:
-        print(f"# {scene_name}: lyapunov_policy.collect is not available ({exc}); skipped")
+        print(f"# {scene_name}: lyapunov_policy.demos.collect is not available ({exc}); skipped")
         return None
     t = time.perf_counter()
     demos = collect(load_scene(scene_name), progress=False)

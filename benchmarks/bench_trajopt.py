@@ -2,7 +2,8 @@
 clearance at the via points only, measured in the same run.
 
 For each scene (hallway: every valid start; cross: its ≈2762 valid starts) and each
-formulation, runs :func:`lyapunov_policy.collect.collect` on ``--workers`` processes and prints a
+formulation, runs :func:`lyapunov_policy.demos.collect.collect` on ``--workers`` processes and
+prints a
 table: starts, IPOPT successes, verified (coal: via points and segment sub-samples ≥ d_safe −
 1e-6), wall time (including the pool start-up), median/p90 IPOPT time and iterations per solve,
 median/p90 time per start (guess + IPOPT + verification), CPU time per start (load-independent;
@@ -28,7 +29,7 @@ import platform
 from pathlib import Path
 
 from lyapunov_policy import load_scene
-from lyapunov_policy.collect import CollectionError, collect
+from lyapunov_policy.demos.collect import CollectionError, collect
 from lyapunov_policy.plotting.demos import save_demonstrations_plot
 
 TARGETS = {"hallway": (1.0, None), "cross": (0.995, 90.0)}  # verified fraction, wall s

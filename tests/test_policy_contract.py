@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from lyapunov_policy import Demonstrations, load_policy, parse_scene
-from lyapunov_policy.modulation import ModulatedPolicy
+from lyapunov_policy.avoidance.modulation import ModulatedPolicy
+from lyapunov_policy.learning.train import train
 from lyapunov_policy.policy import AttractorPolicy, Policy, SpeedProfile
-from lyapunov_policy.training import train
 
 SCENE = parse_scene(
     """
@@ -162,11 +162,15 @@ def test_same_seed_is_deterministic(kind):
 
 
 def test_fused_velocity_and_value_matches_the_separate_calls(policy):
-    fused = getattr(policy, "velocity_and_value", None)
-    if fused is None:
-        assert policy.kind in ("attractor", "seds")  # the optional method is absent there
-        return
     for x in (POINTS, POINTS[:1]):
-        v, val = fused(x)
+        v, val = policy.velocity_and_value(x)
         np.testing.assert_allclose(v, policy(x), atol=1e-12)
         np.testing.assert_allclose(val, policy.value(x), atol=1e-12)
+
+
+def test_nominal_is_the_policy_without_avoidance(policy):
+    nominal = policy.nominal
+    assert nominal.kind != "modulated"
+    assert nominal.nominal is nominal
+    if policy.kind != "modulated":
+        assert nominal is policy

@@ -8,9 +8,11 @@ Every policy (the learned Lyapunov policy, SEDS, the obstacle-modulated wrapper)
 * ``policy.value(x)`` returns the Lyapunov function V, shape (B,) (or a scalar for (d,));
 * ``policy.goal`` (d,) is the equilibrium, ``policy.dimension`` is d.
 
-Subclasses implement the batched NumPy kernels :meth:`Policy._velocity` and
-:meth:`Policy._value`. A policy file (``.lp``) is a safetensors file: the arrays of the policy
-plus a JSON config in the header metadata (``kind``, goal, settings, library version);
+Subclasses implement the batched NumPy kernels :meth:`Policy.batch_velocity` and
+:meth:`Policy.batch_value` (and may fuse both in :meth:`Policy.velocity_and_value`);
+:attr:`Policy.nominal` is the policy without obstacle avoidance. A policy file (``.lp``) is a
+safetensors file: the arrays of the policy plus a JSON config in the header metadata
+(``kind``, goal, settings, library version);
 :func:`load_policy` rebuilds the exact policy from it.
 """
 
@@ -26,13 +28,22 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import ModelFileError
-from .io import atomic_path
+from lyapunov_policy._version import __version__
+from lyapunov_policy.errors import ModelFileError
+from lyapunov_policy.files import atomic_path
 
 FloatArray = NDArray[np.float64]
 
 FILE_FORMAT = "lyapunov-policy"
 _REGISTRY: dict[str, type[Policy]] = {}
+# Every policy kind a model file may name, and the module that defines its class. The modules
+# are imported on first use (the Lyapunov learner needs torch), never searched for.
+POLICY_KINDS: dict[str, str] = {
+    "attractor": "lyapunov_policy.policy",
+    "lyapunov": "lyapunov_policy.learning.lyapunov",
+    "seds": "lyapunov_policy.learning.seds",
+    "modulated": "lyapunov_policy.avoidance.modulation",
+}
 
 
 @dataclass(frozen=True)
@@ -97,22 +108,31 @@ class Policy(ABC):
 
     # -- kernels (batched NumPy, float64) --------------------------------------------------------
     @abstractmethod
-    def _velocity(self, x: FloatArray) -> FloatArray:
+    def batch_velocity(self, x: FloatArray) -> FloatArray:
         """Velocities (B, d) at positions x (B, d)."""
 
     @abstractmethod
-    def _value(self, x: FloatArray) -> FloatArray:
+    def batch_value(self, x: FloatArray) -> FloatArray:
         """Lyapunov function V (B,) at positions x (B, d)."""
+
+    def velocity_and_value(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Velocities (B, d) and V (B,) at x (B, d); policies that share work override it."""
+        return self.batch_velocity(x), self.batch_value(x)
+
+    @property
+    def nominal(self) -> Policy:
+        """The policy without obstacle avoidance (itself, unless it wraps another policy)."""
+        return self
 
     # -- public, type- and shape-preserving wrappers ------------------------------------------
     def __call__(self, x: Any) -> Any:
         arr, single, back = self._prepare(x)
-        v = self._velocity(arr)
+        v = self.batch_velocity(arr)
         return back(v[0] if single else v)
 
     def value(self, x: Any) -> Any:
         arr, single, back = self._prepare(x)
-        val = self._value(arr)
+        val = self.batch_value(arr)
         return back(val[0] if single else val)
 
     def _prepare(self, x: Any) -> tuple[FloatArray, bool, Any]:
@@ -148,8 +168,6 @@ class Policy(ABC):
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the policy to ``path`` (safetensors + JSON config), atomically."""
         from safetensors.numpy import save_file
-
-        from . import __version__
 
         tensors, config = self.state()
         meta = {
@@ -197,12 +215,10 @@ def read_policy_file(
 def load_policy(path: str | os.PathLike[str]) -> Policy:
     """Rebuild the exact policy saved at ``path`` (any registered policy kind)."""
     kind, tensors, config = read_policy_file(path)
-    _import_policy_modules()
-    cls = _REGISTRY.get(kind)
-    if cls is None:
-        raise ModelFileError(
-            f"{path}: unknown policy kind {kind!r} (known: {', '.join(sorted(_REGISTRY))})"
-        )
+    try:
+        cls = policy_class(kind)
+    except ModelFileError as exc:
+        raise ModelFileError(f"{path}: {exc}") from None
     try:
         return cls.from_state(tensors, config)
     except ModelFileError:
@@ -213,16 +229,33 @@ def load_policy(path: str | os.PathLike[str]) -> Policy:
         ) from None
 
 
-def _import_policy_modules() -> None:
-    """Import the modules that register policy kinds (kept lazy: torch is heavy)."""
-    import importlib
+def policy_class(kind: str) -> type[Policy]:
+    """The class of policy ``kind``, importing the module that defines it (see
+    :data:`POLICY_KINDS`)."""
+    module = POLICY_KINDS.get(kind)
+    if module is None:
+        raise ModelFileError(
+            f"unknown policy kind {kind!r} (known: {', '.join(sorted(POLICY_KINDS))})"
+        )
+    if kind not in _REGISTRY:
+        import importlib
 
-    for mod in ("lyapunov", "seds", "modulation"):
-        try:
-            importlib.import_module(f"lyapunov_policy.{mod}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"lyapunov_policy.{mod}":
-                raise
+        importlib.import_module(module)  # defining the class registers it
+    cls = _REGISTRY.get(kind)
+    if cls is None:  # pragma: no cover - a wrong table entry is a bug of the package
+        raise ModelFileError(f"policy kind {kind!r}: {module} defines no such policy class")
+    return cls
+
+
+def register_policy_kind(kind: str, module: str) -> None:
+    """Declare that policy ``kind`` is defined in ``module`` (for policy types of your own).
+
+    The class itself registers on definition (``kind = "..."`` as a class attribute); this table
+    lets :func:`load_policy` find the module of a kind it has not seen yet.
+    """
+    if not kind or not module:
+        raise ModelFileError("register_policy_kind needs a kind and a module name")
+    POLICY_KINDS[kind] = module
 
 
 class AttractorPolicy(Policy):
@@ -238,13 +271,13 @@ class AttractorPolicy(Policy):
         self.goal = np.asarray(goal, dtype=np.float64).ravel()
         self.speed = speed
 
-    def _velocity(self, x: FloatArray) -> FloatArray:
+    def batch_velocity(self, x: FloatArray) -> FloatArray:
         e = self.goal - x
         n = np.linalg.norm(e, axis=1, keepdims=True)
         direction = np.divide(e, n, out=np.zeros_like(e), where=n > 0)
         return self.speed.apply(direction, x, self.goal)
 
-    def _value(self, x: FloatArray) -> FloatArray:
+    def batch_value(self, x: FloatArray) -> FloatArray:
         return np.sum((x - self.goal) ** 2, axis=1)
 
     def state(self) -> tuple[dict[str, FloatArray], dict[str, Any]]:

@@ -8,11 +8,18 @@ from typing import Any
 
 import numpy as np
 
-from ..certify import BOUNDARY, CERTIFIED, GOAL, REFUTED, UNDECIDED, Certificate
-from ..policy import Policy
-from ..scene import Scene
-from .field import field_grid
-from .scene import draw_scene, new_figure, save_figure
+from lyapunov_policy.guarantees.certify import (
+    BOUNDARY,
+    CERTIFIED,
+    GOAL,
+    REFUTED,
+    UNDECIDED,
+    Certificate,
+)
+from lyapunov_policy.plotting.field import field_grid
+from lyapunov_policy.plotting.scene import draw_scene, new_figure, save_figure
+from lyapunov_policy.policy import Policy
+from lyapunov_policy.scene.scene import Scene
 
 #: Face colours per leaf status (blocked cells are left blank).
 COLORS = {

@@ -8,10 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from ..dataset import Demonstrations
-from ..errors import DatasetError
-from ..scene import Scene, parse_scene
-from .scene import draw_scene, new_figure, save_figure
+from lyapunov_policy.demos.dataset import Demonstrations
+from lyapunov_policy.errors import DatasetError
+from lyapunov_policy.plotting.scene import draw_scene, new_figure, save_figure
+from lyapunov_policy.scene.scene import Scene, parse_scene
 
 #: Arrows drawn at most over the whole figure (dense datasets get sparser arrows).
 MAX_ARROWS = 1200

@@ -9,9 +9,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..dataset import Demonstrations
-from ..policy import Policy
-from ..rollout import Rollouts
+from lyapunov_policy.demos.dataset import Demonstrations
+from lyapunov_policy.evaluation.rollout import Rollouts
+from lyapunov_policy.policy import Policy
 
 METHOD_COLOURS = {"lyapunov": "tab:purple", "seds": "tab:orange"}
 

@@ -7,12 +7,12 @@ from typing import Any
 
 import numpy as np
 
-from ..modulation import ModulatedPolicy
-from ..modulation import avoid as _avoid
-from ..policy import Policy
-from ..rollout import Rollouts
-from ..scene import Scene
-from .scene import draw_scene
+from lyapunov_policy.avoidance.modulation import ModulatedPolicy
+from lyapunov_policy.avoidance.modulation import avoid as _avoid
+from lyapunov_policy.evaluation.rollout import Rollouts
+from lyapunov_policy.plotting.scene import draw_scene
+from lyapunov_policy.policy import Policy
+from lyapunov_policy.scene.scene import Scene
 
 #: Streamline colour (the paper draws them purple).
 STREAM_COLOR = "#6a1b9a"
@@ -51,7 +51,7 @@ def plot_field(
     everywhere, not only far from the goal) with every other level as a contour line.
     Streamlines (purple) of the policy, modulated around the obstacles when
     ``avoid`` (keyword ``modulation`` settings go to
-    :func:`~lyapunov_policy.modulation.avoid`) or when the policy
+    :func:`~lyapunov_policy.avoidance.modulation.avoid`) or when the policy
     already is a :class:`ModulatedPolicy`; cells where the robot would overlap an obstacle are
     masked, and the boundary of that region (the obstacles grown by the robot's shape) is
     dashed. ``rollouts`` with recorded positions are drawn on top (reached: black, stuck:
@@ -63,7 +63,7 @@ def plot_field(
     if scene.dimension != 2:
         raise ValueError("plot_field draws 2D scenes only")
     if ax is None:
-        from .scene import new_figure
+        from lyapunov_policy.plotting.scene import new_figure
 
         _, ax = new_figure(scene, size=6.0)
     if modulation and (not avoid or isinstance(policy, ModulatedPolicy)):

@@ -18,7 +18,8 @@ def draw_lasa_grid(
 ) -> None:
     """Save a grid of panels, one per shape, to ``path`` (PNG, atomically).
 
-    ``drawings[shape]`` holds what :func:`lyapunov_policy.lasa.run_lasa` collected: ``demos``
+    ``drawings[shape]`` holds what :func:`lyapunov_policy.experiments.lasa.run_lasa` collected:
+    ``demos``
     (list of (L, 2) mm), ``rollouts`` (test rollouts, list of (T, 2) mm) with
     ``test_numbers``, the field ``field`` (n, n, 2) on ``grid_x`` × ``grid_y``,
     ``spurious_ends`` (S, 2) and the panel box ``lower``/``upper``; ``rows[shape]`` its
@@ -30,7 +31,7 @@ def draw_lasa_grid(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .scene import save_figure
+    from lyapunov_policy.plotting.scene import save_figure
 
     shapes = list(drawings)
     if not shapes:

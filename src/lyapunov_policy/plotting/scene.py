@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..scene import Scene
+from lyapunov_policy.scene.scene import Scene
 
 
 def draw_scene(ax: Any, scene: Scene, goal: bool = True, limits: bool = True) -> None:
@@ -57,7 +57,7 @@ def save_figure(fig: Any, path: str) -> None:
     """Save a figure atomically as PNG and close it."""
     import matplotlib.pyplot as plt
 
-    from ..io import atomic_path
+    from lyapunov_policy.files import atomic_path
 
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=130, bbox_inches="tight")

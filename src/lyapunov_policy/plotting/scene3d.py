@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..scene import Scene
+from lyapunov_policy.scene.scene import Scene
 
 FloatArray = NDArray[np.float64]
 

@@ -1,0 +1,1 @@
+"""Stage 2, demonstrations: trajectory optimisation, parallel collection, the dataset."""

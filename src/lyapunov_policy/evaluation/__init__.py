@@ -1,0 +1,1 @@
+"""Stage 5, evaluation: rollouts, the dense-grid check, trajectory metrics, ``evaluate``."""

@@ -1,0 +1,472 @@
+"""Batched rollouts: Euler integration of a policy from many starts at once.
+
+:func:`rollout` integrates x_{k+1} = x_k + dt · π(x_k) for every start together, stops
+integrating a run once it is within ``tolerance`` of the goal, and keeps the bookkeeping that
+evaluation needs: the minimum signed distance to every obstacle over the run, when the goal was
+reached, position- and velocity-limit violations, and (with ``record=True``) the positions,
+velocities and Lyapunov values along the way. :class:`Rollouts` saves to ``.npz`` atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from lyapunov_policy.avoidance.modulation import (
+    ModulatedPolicy,
+    clearance_kernel,
+)
+from lyapunov_policy.errors import DatasetError
+from lyapunov_policy.files import atomic_path
+from lyapunov_policy.policy import Policy
+from lyapunov_policy.scene.scene import Scene
+from lyapunov_policy.settings import settings_dict
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+#: Relative slack before a velocity counts as over the per-axis limit (rounding).
+_VELOCITY_SLACK = 1e-9
+_FORMAT = "lyapunov-policy-rollouts"
+
+
+@dataclass(eq=False)
+class Rollouts:
+    """Results of :func:`rollout` for B starts, T steps of ``dt`` seconds.
+
+    A run that reached the goal at step k stays at x_k afterwards (velocity 0). The full
+    trajectories (``positions``, ``velocities``, ``values``) are ``None`` when the rollout was
+    run with ``record=False``; every per-run summary is always there.
+    """
+
+    starts: FloatArray  # (B, d) m
+    final_positions: FloatArray  # (B, d) m
+    reached_step: NDArray[np.int64]  # (B,) first k with ‖x_k − x_g‖ <= tolerance; −1: never
+    min_distance: FloatArray  # (B, n_obs) m, minimum signed distance to each obstacle
+    max_value_increase: FloatArray  # (B,) max_k V(x_{k+1}) − V(x_k); > 0: V rose; −inf: no step
+    final_speed: FloatArray  # (B,) m/s, ‖π(x)‖ at the last integrated position (0: reached)
+    position_violation: BoolArray  # (B,) some x_k left [lower, upper]
+    velocity_violation: BoolArray  # (B,) some |v_i| exceeded the scene's velocity limit
+    diverged: BoolArray  # (B,) the policy returned a non-finite velocity; the run was stopped
+    dt: float  # s
+    steps: int  # T
+    tolerance: float  # m
+    goal: FloatArray  # (d,) m
+    obstacle_names: tuple[str, ...] = ()
+    positions: FloatArray | None = None  # (B, T+1, d) m
+    velocities: FloatArray | None = None  # (B, T, d) m/s, v_k moves x_k to x_{k+1}
+    values: FloatArray | None = None  # (B, T+1) V(x_k)
+    info: dict[str, Any] = field(default_factory=dict)  # policy kind, scene, wall time (s)
+
+    # -- summaries --------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    @property
+    def reached(self) -> BoolArray:
+        """(B,) the run came within ``tolerance`` of the goal."""
+        return self.reached_step >= 0
+
+    @property
+    def stuck(self) -> BoolArray:
+        """(B,) the run had not reached the goal after ``steps`` steps (a saddle, a spurious
+        attractor, a slow run, or a stopped diverged run; ``final_speed`` tells them apart)."""
+        return ~self.reached
+
+    @property
+    def closest(self) -> FloatArray:
+        """(B,) minimum signed distance to any obstacle over the run, m (inf: no obstacles)."""
+        return np.min(self.min_distance, axis=1, initial=np.inf)
+
+    def collided(self, tolerance: float = 0.0) -> BoolArray:
+        """(B,) the robot came closer than −``tolerance`` to some obstacle (sd < −tol)."""
+        return self.closest < -tolerance
+
+    @property
+    def reached_time(self) -> FloatArray:
+        """(B,) time to reach the goal, s (NaN where it was not reached)."""
+        return np.where(self.reached, self.reached_step * self.dt, np.nan)
+
+    def summary(self) -> dict[str, int]:
+        """Counts of runs: total, reached, collided (sd < 0), stuck, limit violations."""
+        return {
+            "runs": len(self),
+            "reached": int(self.reached.sum()),
+            "collided": int(self.collided().sum()),
+            "stuck": int(self.stuck.sum()),
+            "position_violations": int(self.position_violation.sum()),
+            "velocity_violations": int(self.velocity_violation.sum()),
+            "diverged": int(self.diverged.sum()),
+        }
+
+    # -- persistence --------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write to ``path`` as ``.npz`` (uncompressed), atomically."""
+        arrays: dict[str, Any] = {
+            name: getattr(self, name) for name in _ARRAY_FIELDS if getattr(self, name) is not None
+        }
+        meta = {
+            "format": _FORMAT,
+            "dt": self.dt,
+            "steps": self.steps,
+            "tolerance": self.tolerance,
+            "obstacle_names": list(self.obstacle_names),
+            "info": self.info,
+        }
+        arrays["meta"] = np.array(json.dumps(meta))
+        with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Rollouts:
+        """Read a file written by :meth:`save`."""
+        p = Path(path)
+        if not p.is_file():
+            raise DatasetError(f"{p}: no such rollouts file")
+        try:
+            with np.load(p, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+            meta = json.loads(str(arrays.pop("meta")))
+        except (OSError, ValueError, KeyError) as exc:
+            raise DatasetError(f"{p}: not a readable rollouts file ({exc})") from None
+        if meta.get("format") != _FORMAT:
+            raise DatasetError(f"{p}: not a rollouts file (format tag {meta.get('format')!r})")
+        missing = [n for n in _REQUIRED_FIELDS if n not in arrays]
+        if missing:
+            raise DatasetError(f"{p}: rollouts file lacks {', '.join(missing)}")
+        return cls(
+            **{k: v for k, v in arrays.items() if k in _ARRAY_FIELDS},
+            dt=float(meta["dt"]),
+            steps=int(meta["steps"]),
+            tolerance=float(meta["tolerance"]),
+            obstacle_names=tuple(meta.get("obstacle_names", ())),
+            info=dict(meta.get("info", {})),
+        )
+
+
+_REQUIRED_FIELDS = (
+    "starts",
+    "final_positions",
+    "reached_step",
+    "min_distance",
+    "max_value_increase",
+    "final_speed",
+    "position_violation",
+    "velocity_violation",
+    "diverged",
+    "goal",
+)
+_ARRAY_FIELDS = (*_REQUIRED_FIELDS, "positions", "velocities", "values")
+
+
+def load_rollouts(path: str | os.PathLike[str]) -> Rollouts:
+    """Read a rollouts ``.npz`` written by :meth:`Rollouts.save`."""
+    return Rollouts.load(path)
+
+
+def rollout(
+    policy: Policy,
+    scene: Scene,
+    starts: ArrayLike,
+    dt: float | None = None,
+    steps: int | None = None,
+    tolerance: float | None = None,
+    record: bool = True,
+    track_value: bool = True,
+) -> Rollouts:
+    """Integrate ``policy`` from every start (B, d) with explicit Euler, all at once.
+
+    ``dt`` (s), ``steps`` and ``tolerance`` (m) default to ``scene.evaluation``. A run stops
+    once ‖x − x_g‖ <= tolerance (its later positions repeat the last one) or when the policy
+    returns a non-finite velocity (``diverged``). Each step evaluates the policy and the
+    obstacle distances only for the runs still moving; a :class:`ModulatedPolicy` on the same
+    scene shares its distance query with the bookkeeping. With ``record=False`` only the
+    per-run summaries are kept (memory O(B) instead of O(B·T)). With ``track_value=False`` V
+    is not evaluated (``values`` is None, ``max_value_increase`` NaN): a policy whose V costs
+    a second network pass then runs up to twice as fast.
+    """
+    ev = scene.evaluation
+    dt = float(ev.dt if dt is None else dt)
+    steps = int(ev.steps if steps is None else steps)
+    tol = float(ev.tolerance if tolerance is None else tolerance)
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"rollout: dt must be > 0, got {dt}")
+    if steps < 1:
+        raise ValueError(f"rollout: steps must be >= 1, got {steps}")
+    if not (np.isfinite(tol) and tol >= 0):
+        raise ValueError(f"rollout: tolerance must be >= 0, got {tol}")
+    if policy.dimension != scene.dimension:
+        raise ValueError(
+            f"rollout: the policy is {policy.dimension}D but scene {scene.name!r} is "
+            f"{scene.dimension}D"
+        )
+    x = np.array(np.atleast_2d(np.asarray(starts, dtype=np.float64)))  # (B, d), updated
+    if x.ndim != 2 or x.shape[1] != scene.dimension:
+        raise ValueError(f"rollout: starts must have shape (B, {scene.dimension}), got {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError("rollout: starts contain NaN or infinite values")
+    t0 = time.perf_counter()
+    b, d = x.shape
+    goal = np.asarray(policy.goal, dtype=np.float64)
+    distances = clearance_kernel(scene)
+    vlim = np.asarray(scene.velocity_limit) * (1.0 + _VELOCITY_SLACK)
+    lower, upper = scene.lower - 1e-9, scene.upper + 1e-9
+
+    n_obs = len(scene.obstacles)
+    min_sd = np.full((b, n_obs), np.inf)
+    reached_step = np.full(b, -1, dtype=np.int64)
+    reached_step[np.linalg.norm(x - goal, axis=1) <= tol] = 0
+    pos_viol = ~np.all((x >= lower) & (x <= upper), axis=1)
+    vel_viol = np.zeros(b, dtype=bool)
+    diverged = np.zeros(b, dtype=bool)
+    final_speed = np.zeros(b)
+    value = np.full(b, np.nan)  # (B,) V at the last evaluated position of each run
+    last_eval = np.full(b, -1, dtype=np.int64)  # (B,) the step k of that position
+    max_rise = np.full(b, -np.inf)
+    traj = vel = vals = None
+    if record:
+        traj = np.empty((steps + 1, b, d))
+        vel = np.zeros((steps, b, d))
+        vals = np.empty((steps + 1, b)) if track_value else None
+        traj[0] = x
+    evaluate = _evaluator(policy, scene, track_value)
+
+    active = np.flatnonzero(reached_step < 0)
+    k = 0
+    for k in range(steps):
+        if active.size == 0:
+            break
+        xa = x[active]
+        va, value_a, sd = evaluate(xa)  # at x_k: velocity, V, distances, in one pass
+        if n_obs:
+            min_sd[active] = np.minimum(min_sd[active], sd)
+        max_rise[active] = np.fmax(max_rise[active], value_a - value[active])  # NaN: 1st step
+        value[active] = value_a
+        last_eval[active] = k
+        if vals is not None:
+            vals[k, active] = value_a
+        bad = ~np.all(np.isfinite(va), axis=1)
+        if bad.any():
+            diverged[active[bad]] = True
+            va = np.where(bad[:, None], 0.0, va)
+        final_speed[active] = np.linalg.norm(va, axis=1)
+        vel_viol[active] |= np.any(np.abs(va) > vlim, axis=1)
+        xa = xa + dt * va
+        x[active] = xa
+        pos_viol[active] |= ~np.all((xa >= lower) & (xa <= upper), axis=1)
+        hit = np.linalg.norm(xa - goal, axis=1) <= tol
+        reached_step[active[hit]] = k + 1
+        final_speed[active[hit]] = 0.0
+        if traj is not None and vel is not None:
+            traj[k + 1] = x
+            vel[k, active] = va
+        active = active[~(hit | bad)]
+    else:
+        k = steps
+    if traj is not None and k < steps:
+        traj[k + 1 :] = x  # every run has stopped: the rest repeats the final positions
+    # The final position of every run has not been evaluated yet (one batched call for all).
+    if track_value:
+        final_value = np.asarray(policy.batch_value(x), dtype=np.float64)
+        max_rise = np.fmax(max_rise, np.where(last_eval >= 0, final_value - value, -np.inf))
+    else:
+        max_rise[:] = np.nan
+    if vals is not None:
+        later = np.arange(steps + 1)[:, None] > last_eval[None, :]  # (T+1, B)
+        vals[later] = np.broadcast_to(final_value, vals.shape)[later]
+    if n_obs:
+        min_sd = np.minimum(min_sd, distances(x)[0])
+    return Rollouts(
+        starts=np.asarray(starts, dtype=np.float64).reshape(b, d).copy(),
+        final_positions=x,
+        reached_step=reached_step,
+        min_distance=min_sd,
+        max_value_increase=max_rise,
+        final_speed=final_speed,
+        position_violation=pos_viol,
+        velocity_violation=vel_viol,
+        diverged=diverged,
+        dt=dt,
+        steps=steps,
+        tolerance=tol,
+        goal=goal.copy(),
+        obstacle_names=tuple(o.name for o in scene.obstacles),
+        positions=None if traj is None else np.ascontiguousarray(traj.transpose(1, 0, 2)),
+        velocities=None if vel is None else np.ascontiguousarray(vel.transpose(1, 0, 2)),
+        values=None if vals is None else np.ascontiguousarray(vals.T),
+        info={
+            "policy": policy.kind,
+            "scene": scene.name,
+            "wall_time": time.perf_counter() - t0,
+        },
+    )
+
+
+def dense_grid_step(scene: Scene, n_min: int = 10_000) -> float:
+    """The step (m) of a regular grid with at least ``n_min`` free starts in ``scene``.
+
+    Starts from the scene's dense start grid step (``evaluation.dense_grid_step``, else
+    ``grid_step / 3``) and shrinks it by the d-th root of the shortfall (times 0.99) until
+    :meth:`Scene.valid_starts` — grid points inside the limits, at least d_safe from every
+    obstacle and farther than the goal tolerance from the goal — counts at least ``n_min``.
+    Deterministic: the same scene and ``n_min`` give the same step.
+    """
+    if n_min < 1:
+        raise ValueError(f"dense_grid_step: n_min must be >= 1, got {n_min}")
+    ev = scene.evaluation
+    step = float(ev.dense_grid_step or scene.demonstrations.grid_step / 3.0)
+    for _ in range(60):
+        count = len(scene.valid_starts(step))
+        if count >= n_min:
+            return step
+        shrink = (max(count, 1) / n_min) ** (1.0 / scene.dimension)
+        step *= min(shrink, 1.0) * 0.99
+    raise ValueError(
+        f"dense_grid_step: scene {scene.name!r} has fewer than {n_min} free grid points even "
+        f"at step {step:.3g} m (is its free space empty?)"
+    )
+
+
+def dense_free_starts(scene: Scene, n_min: int = 10_000) -> FloatArray:
+    """(N, d) free starts, N ≥ ``n_min``, on the regular grid of :func:`dense_grid_step`."""
+    return scene.valid_starts(dense_grid_step(scene, n_min))
+
+
+@dataclass
+class DenseCheck:
+    """:func:`dense_check`: rollouts with avoidance from a dense grid of free starts."""
+
+    scene: str
+    step: float  # m, grid step of the starts
+    runs: int  # number of starts
+    reached: int  # runs within the goal tolerance by the last step
+    collided: int  # runs whose signed distance to some obstacle went below 0
+    stuck: int  # runs that had not reached the goal after ``steps`` steps
+    left_limits: int  # runs that left the workspace box
+    diverged: int  # runs stopped on a non-finite velocity
+    closest: float  # m, smallest signed distance of any run to any obstacle
+    median_time: float  # s, median time to reach the goal (NaN: none reached)
+    dt: float  # s
+    steps: int  # step budget of each run
+    wall_time: float  # s
+    modulation: dict[str, Any] = field(default_factory=dict)  # settings of the avoidance
+
+    @property
+    def passed(self) -> bool:
+        """Every run reached the goal, none collided, none left the limits."""
+        return self.reached == self.runs and self.collided == 0 and self.left_limits == 0
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "scene": self.scene,
+            "step": self.step,
+            "runs": self.runs,
+            "reached": self.reached,
+            "collided": self.collided,
+            "stuck": self.stuck,
+            "left_limits": self.left_limits,
+            "diverged": self.diverged,
+            "closest": self.closest,
+            "median_time_s": self.median_time,
+            "dt": self.dt,
+            "steps": self.steps,
+            "wall_time_s": self.wall_time,
+            "passed": self.passed,
+            "modulation": self.modulation,
+        }
+
+
+def dense_check(
+    policy: Policy,
+    scene: Scene,
+    n_min: int = 10_000,
+    modulation: dict[str, Any] | None = None,
+    steps: int | None = None,
+) -> DenseCheck:
+    """Roll ``policy`` out with obstacle avoidance from ≥ ``n_min`` dense free starts
+    (:func:`dense_free_starts`) and count reached / collided / stuck / left the limits.
+
+    ``policy`` is wrapped in :class:`~lyapunov_policy.avoidance.modulation.ModulatedPolicy` with the
+    ``modulation`` settings unless it already is one (then ``modulation`` must be empty).
+    ``steps`` defaults to the scene's; dt and the tolerance are the scene's.
+    """
+    if isinstance(policy, ModulatedPolicy):
+        if modulation:
+            raise ValueError("dense_check: the policy is already modulated; pass no modulation")
+        modulated = policy
+    else:
+        modulated = ModulatedPolicy(policy, scene, **dict(modulation or {}))
+    step = dense_grid_step(scene, n_min)
+    starts = scene.valid_starts(step)
+    t0 = time.perf_counter()
+    ro = rollout(modulated, scene, starts, steps=steps, record=False, track_value=False)
+    wall = time.perf_counter() - t0
+    times = ro.reached_time
+    return DenseCheck(
+        scene=scene.name,
+        step=step,
+        runs=len(ro),
+        reached=int(ro.reached.sum()),
+        collided=int(ro.collided().sum()),
+        stuck=int(ro.stuck.sum()),
+        left_limits=int(ro.position_violation.sum()),
+        diverged=int(ro.diverged.sum()),
+        closest=float(ro.closest.min(initial=np.inf)),
+        median_time=float(np.median(times[ro.reached])) if ro.reached.any() else math.nan,
+        dt=ro.dt,
+        steps=ro.steps,
+        wall_time=wall,
+        modulation=settings_dict(modulated.settings),
+    )
+
+
+Evaluator = Callable[[FloatArray], tuple[FloatArray, FloatArray, FloatArray]]
+
+
+def _evaluator(policy: Policy, scene: Scene, track_value: bool) -> Evaluator:
+    """x (B, d) -> (velocities (B, d), V (B,) or NaN, signed distances (B, n_obs)) for a step.
+
+    A :class:`ModulatedPolicy` on the same scene (the same object or the same TOML text)
+    already computes the distances; a policy with ``velocity_and_value`` gives both in one pass
+    (see :meth:`~lyapunov_policy.policy.Policy.velocity_and_value`).
+    """
+    shared = isinstance(policy, ModulatedPolicy) and (
+        policy.scene is scene or (bool(scene.source) and policy.scene.source == scene.source)
+    )  # the same geometry: the policy's own distance query serves the bookkeeping
+    distances = clearance_kernel(scene)
+
+    def evaluate(x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        if shared:
+            assert isinstance(policy, ModulatedPolicy)
+            if track_value:
+                return policy.velocity_value_and_distances(x)
+            v, sd = policy.velocity_and_distances(x)
+            return v, np.full(len(x), np.nan), sd
+        if track_value:
+            v, value = policy.velocity_and_value(x)
+        else:
+            v, value = policy.batch_velocity(x), np.full(len(x), np.nan)
+        return v, value, distances(x)[0]
+
+    return evaluate
+
+
+__all__ = [
+    "DenseCheck",
+    "Rollouts",
+    "dense_check",
+    "dense_free_starts",
+    "dense_grid_step",
+    "load_rollouts",
+    "rollout",
+]

@@ -1,0 +1,1 @@
+"""Stage 6, whole-workspace guarantees: falsifier, sound certificate, refinement."""

@@ -1,0 +1,1 @@
+"""Stage 3, learning: the Lyapunov network and SEDS, and the ``train`` dispatcher."""

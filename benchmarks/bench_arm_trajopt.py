@@ -30,7 +30,7 @@ import numpy as np
 
 from lyapunov_policy import load_scene
 from lyapunov_policy.arm.collect import collect_arm
-from lyapunov_policy.arm.robot import meca500
+from lyapunov_policy.arm.meca500 import meca500
 from lyapunov_policy.arm.trajopt import ArmPlanner, reachable_starts
 from lyapunov_policy.demos.collect import select_starts
 

@@ -27,7 +27,7 @@ import numpy as np
 from lyapunov_policy.avoidance.modulation import ModulatedPolicy, avoid, clearance_kernel
 from lyapunov_policy.evaluation.rollout import rollout
 from lyapunov_policy.policy import AttractorPolicy, Policy, SpeedProfile
-from lyapunov_policy.scene.geometry import signed_distance
+from lyapunov_policy.scene.geometry import TranslationalClearance, signed_distance
 from lyapunov_policy.scene.scene import Scene, parse_scene
 
 
@@ -204,8 +204,9 @@ def main() -> None:
             print(f"# {n_obs} obstacles: naive vs fast velocity, max difference {err:.1e} m/s")
         print(f"# {n_obs} obstacles: policy {label}")
         big = free_starts(scene, 10_000, seed=3)
-        clearance, planar = scene.clearance, clearance_kernel(scene)
-        assert clearance is not None
+        # the general 3D-capable kernel against the scene's own (the planar one in 2D)
+        clearance = TranslationalClearance(scene.robot, scene.obstacle_hulls)
+        planar = clearance_kernel(scene)
         dist = []
         for fn in (clearance, planar):
             t0 = time.perf_counter()

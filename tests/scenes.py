@@ -53,3 +53,31 @@ box = { center = [0.5, 0.5], size = [0.1, 1.2] }
 grid_step = 0.2
 via_points = 20
 """
+
+
+#: One block between the starts and the goal, with tiny budgets: the end-to-end reproduce() runs.
+SMALL = """
+name = "small"
+description = "one block between the starts and the goal"
+dimension = 2
+goal = [0.85, 0.2]
+lower = [0.0, 0.0]
+upper = [1.0, 1.0]
+velocity_limit = 0.5
+safety_distance = 0.02
+[robot]
+vertices = [[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]]
+[[obstacles]]
+name = "block"
+box = { center = [0.5, 0.45], size = [0.2, 0.3] }
+[demonstrations]
+grid_step = 0.25
+via_points = 20
+[evaluation]
+dt = 0.02
+steps = 300
+tolerance = 0.03
+dense_grid_step = 0.2
+[seds]
+components = 2
+"""

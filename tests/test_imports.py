@@ -28,6 +28,8 @@ STAGES = (
     ("evaluation",),
     ("guarantees",),
     ("arm",),
+    ("deploy",),
+    ("control",),
     ("plotting",),
     ("experiments",),
     ("cli",),

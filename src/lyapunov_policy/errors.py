@@ -69,3 +69,12 @@ class RefineError(LyapunovPolicyError, ValueError):
 
 class SettingsError(LyapunovPolicyError, ValueError):
     """A settings value is of the wrong type, out of range, or an unknown key (names the field)."""
+
+
+class ExportError(LyapunovPolicyError, ValueError):
+    """A model cannot be exported or stripped as asked (bad target path, an output that is the
+    input file, a format or dtype the policy kind does not support)."""
+
+
+class StateError(LyapunovPolicyError, ValueError):
+    """A state given to a deployed policy is unusable (wrong shape, NaN or infinite values)."""

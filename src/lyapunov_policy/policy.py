@@ -12,8 +12,11 @@ Subclasses implement the batched NumPy kernels :meth:`Policy.batch_velocity` and
 :meth:`Policy.batch_value` (and may fuse both in :meth:`Policy.velocity_and_value`);
 :attr:`Policy.nominal` is the policy without obstacle avoidance. A policy file (``.lp``) is a
 safetensors file: the arrays of the policy plus a JSON config in the header metadata
-(``kind``, goal, settings, library version);
-:func:`load_policy` rebuilds the exact policy from it.
+(``format``, ``format_version``, ``kind``, settings, library version);
+:func:`load_policy` rebuilds the exact policy from it. Arrays that only training needs (the
+optimiser's moments, the multipliers) are named ``train.*`` (``inner.train.*`` inside a
+wrapper) with their scalars under the config key ``training``: ``save(...,
+inference_only=True)`` leaves them out.
 """
 
 from __future__ import annotations
@@ -35,6 +38,9 @@ from lyapunov_policy.files import atomic_path
 FloatArray = NDArray[np.float64]
 
 FILE_FORMAT = "lyapunov-policy"
+# The layout of the file itself (metadata keys, array naming); files without the key are 1.
+FORMAT_VERSION = 1
+TRAINING_PREFIX = "train."  # arrays only training needs
 _REGISTRY: dict[str, type[Policy]] = {}
 # Every policy kind a model file may name, and the module that defines its class. The modules
 # are imported on first use (the Lyapunov learner needs torch), never searched for.
@@ -165,15 +171,26 @@ class Policy(ABC):
     def from_state(cls, tensors: dict[str, FloatArray], config: dict[str, Any]) -> Policy:
         raise ModelFileError(f"{cls.__name__} cannot be loaded")
 
-    def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the policy to ``path`` (safetensors + JSON config), atomically."""
+    def inference_state(self) -> tuple[dict[str, FloatArray], dict[str, Any]]:
+        """:meth:`state` without what only training needs (see :func:`strip_training`)."""
+        return strip_training(*self.state())
+
+    def save(self, path: str | os.PathLike[str], inference_only: bool = False) -> Path:
+        """Write the policy to ``path`` (safetensors + JSON config), atomically.
+
+        ``inference_only=True`` leaves out the training state (optimiser moments, multipliers:
+        a training checkpoint keeps them so that training can resume); the file loads to a
+        policy with identical outputs.
+        """
         from safetensors.numpy import save_file
 
-        tensors, config = self.state()
+        tensors, config = self.inference_state() if inference_only else self.state()
         meta = {
             "format": FILE_FORMAT,
+            "format_version": str(FORMAT_VERSION),
             "kind": self.kind,
             "version": __version__,
+            "inference_only": "true" if inference_only else "false",
             "config": json.dumps(config),
         }
         arrays = {k: np.ascontiguousarray(v) for k, v in tensors.items()}
@@ -184,6 +201,52 @@ class Policy(ABC):
 
 def _identity(a: Any) -> Any:
     return a
+
+
+def strip_training(
+    tensors: dict[str, FloatArray], config: dict[str, Any]
+) -> tuple[dict[str, FloatArray], dict[str, Any]]:
+    """(arrays, config) of a policy state without the training state.
+
+    Drops the arrays named ``train.*`` (also below any number of ``inner.`` prefixes, the
+    wrapper convention of :class:`~lyapunov_policy.avoidance.modulation.ModulatedPolicy`) and
+    sets every ``training`` entry of the config (and of nested ``inner_config``) to None.
+    """
+
+    def is_training(key: str) -> bool:
+        while key.startswith("inner."):
+            key = key[len("inner.") :]
+        return key.startswith(TRAINING_PREFIX)
+
+    def strip_config(cfg: dict[str, Any]) -> dict[str, Any]:
+        out = dict(cfg)
+        if "training" in out:
+            out["training"] = None
+        if isinstance(out.get("inner_config"), dict):
+            out["inner_config"] = strip_config(out["inner_config"])
+        return out
+
+    return {k: v for k, v in tensors.items() if not is_training(k)}, strip_config(config)
+
+
+def check_file_header(path: str | os.PathLike[str], meta: dict[str, str], fmt: str) -> None:
+    """Raise :class:`ModelFileError` unless ``meta`` tags a file of format ``fmt`` in a
+    supported format version (a missing version is 1: files written before the tag)."""
+    if meta.get("format") != fmt:
+        found = meta.get("format")
+        what = "no format tag" if found is None else f"format {found!r}"
+        raise ModelFileError(f"{path}: not a {fmt} file ({what})")
+    raw = meta.get("format_version", "1")
+    try:
+        version = int(raw)
+    except ValueError:
+        version = -1
+    if not 1 <= version <= FORMAT_VERSION:
+        raise ModelFileError(
+            f"{path}: file format version {raw!r} is not supported (this library, "
+            f"{__version__}, reads versions 1 to {FORMAT_VERSION}; a newer lyapunov-policy "
+            "may have written it)"
+        )
 
 
 def read_policy_file(
@@ -203,8 +266,7 @@ def read_policy_file(
         raise ModelFileError(
             f"{p}: not a readable policy file ({type(exc).__name__}: {exc})"
         ) from None
-    if meta.get("format") != FILE_FORMAT:
-        raise ModelFileError(f"{p}: not a lyapunov-policy model file (no format tag)")
+    check_file_header(p, meta, FILE_FORMAT)
     try:
         config = json.loads(meta["config"])
     except (KeyError, json.JSONDecodeError) as exc:
@@ -215,17 +277,27 @@ def read_policy_file(
 def load_policy(path: str | os.PathLike[str]) -> Policy:
     """Rebuild the exact policy saved at ``path`` (any registered policy kind)."""
     kind, tensors, config = read_policy_file(path)
+    return policy_from_state(kind, tensors, config, where=str(path))
+
+
+def policy_from_state(
+    kind: str, tensors: dict[str, FloatArray], config: dict[str, Any], where: str
+) -> Policy:
+    """The policy of ``kind`` rebuilt from its arrays and config (a model file's or a runtime
+    bundle's, named ``where`` in the errors: :class:`ModelFileError`)."""
     try:
         cls = policy_class(kind)
     except ModelFileError as exc:
-        raise ModelFileError(f"{path}: {exc}") from None
+        raise ModelFileError(f"{where}: {exc}") from None
     try:
         return cls.from_state(tensors, config)
-    except ModelFileError:
-        raise
+    except ModelFileError as exc:
+        if str(exc).startswith(where):
+            raise
+        raise ModelFileError(f"{where}: {exc}") from None
     except (KeyError, ValueError, TypeError) as exc:
         raise ModelFileError(
-            f"{path}: the {kind} model does not match its config ({type(exc).__name__}: {exc})"
+            f"{where}: the {kind} model does not match its config ({type(exc).__name__}: {exc})"
         ) from None
 
 

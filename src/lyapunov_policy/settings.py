@@ -147,7 +147,8 @@ def settings_from_dict(cls: type[T], data: Mapping[str, Any]) -> T:
         return cls.from_dict(data)
     if not isinstance(data, Mapping):
         raise SettingsError(f"{cls.__name__}: expected a table of settings, got {data!r}")
-    return cls(**_grouped(cls, dict(data)))
+    kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+    return cls(**_grouped(cls, kwargs))
 
 
 # -- internals --------------------------------------------------------------------------------

@@ -12,7 +12,10 @@ import pytest
 from scipy.spatial import ConvexHull as QHull
 from scipy.spatial.transform import Rotation
 
-from lyapunov_policy.arm.robot import RobotError, meca500, solve_ik, tilt_and_yaw
+from lyapunov_policy.arm.ik import IKSettings, solve_ik, tilt_and_yaw
+from lyapunov_policy.arm.meca500 import meca500
+from lyapunov_policy.arm.robot import RobotError
+from lyapunov_policy.errors import SettingsError
 
 # The only use of the shared reference folder in the project (tests only, never the library).
 SHARED = Path(os.environ.get("LYAPUNOV_POLICY_SHARED", Path(__file__).parents[3] / "shared"))
@@ -230,3 +233,14 @@ def test_bad_input_raises() -> None:
         meca500(payload_size=(0.03, 0.02, 0.03))
     with pytest.raises(RobotError, match="payload shape"):
         meca500(payload_shape="sphere")
+
+
+def test_bad_ik_settings_raise_settings_error() -> None:
+    robot = meca500()
+    with pytest.raises(SettingsError, match="max_step"):
+        solve_ik(robot, [0.2, 0.0, 0.2], max_step=0.0)
+    with pytest.raises(SettingsError, match="orientation"):
+        IKSettings(orientation="yes")
+    with pytest.raises(SettingsError, match="unknown"):
+        solve_ik(robot, [0.2, 0.0, 0.2], dampig=0.1)
+    assert IKSettings().replace(iterations=3).iterations == 3

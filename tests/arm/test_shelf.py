@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from lyapunov_policy import load_scene
-from lyapunov_policy.arm.robot import meca500, solve_ik
-from lyapunov_policy.arm.sim import robot_clearance
+from lyapunov_policy.arm.clearance import robot_clearance
+from lyapunov_policy.arm.ik import solve_ik
+from lyapunov_policy.arm.meca500 import meca500
 from lyapunov_policy.arm.trajopt import reachable_starts, top_height
 
 

@@ -7,10 +7,13 @@ import numpy as np
 import pytest
 
 from lyapunov_policy import load_scene
-from lyapunov_policy.arm.robot import meca500, solve_ik, tilt_and_yaw
+from lyapunov_policy.arm.ik import solve_ik, tilt_and_yaw
+from lyapunov_policy.arm.meca500 import meca500
 from lyapunov_policy.arm.sim import (
+    LinkGuard,
     MujocoSimulator,
     SimulationError,
+    TrackSettings,
     render_rollout,
     robot_clearance,
     simulator,
@@ -18,6 +21,7 @@ from lyapunov_policy.arm.sim import (
     track_batch,
 )
 from lyapunov_policy.avoidance.modulation import avoid
+from lyapunov_policy.errors import SettingsError
 from lyapunov_policy.policy import AttractorPolicy, SpeedProfile
 
 pytest.importorskip("mujoco")
@@ -224,6 +228,15 @@ def test_bad_input() -> None:
     sim = simulator(robot, scene)
     with pytest.raises(SimulationError, match="reach"):
         track(sim, _attractor(scene), [0.09, 0.0, 0.07])
+    # Bad settings are SettingsErrors (a LinkGuard built by hand keeps its SimulationError).
+    with pytest.raises(SettingsError, match="guard"):
+        track(sim, _attractor(scene), [0.2, 0.05, 0.12], guard_gain=1.5)
+    with pytest.raises(SettingsError, match="steps"):
+        TrackSettings(steps=-1)
+    with pytest.raises(SettingsError, match="perturbation"):
+        TrackSettings(perturbation=(0.0, 0.1))
+    with pytest.raises(SimulationError, match="link guard"):
+        LinkGuard(robot, scene, gain=1.5)
 
 
 def test_pybullet_backend_agrees_with_the_model_and_coal() -> None:

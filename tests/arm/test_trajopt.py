@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from lyapunov_policy import SceneError, load_demonstrations, load_scene, parse_scene
-from lyapunov_policy.arm.robot import meca500, solve_ik
+from lyapunov_policy.arm.ik import solve_ik
+from lyapunov_policy.arm.meca500 import meca500
 from lyapunov_policy.arm.trajopt import (
     ArmPlanner,
     arm_demonstrations,
@@ -130,6 +131,10 @@ def test_bad_input(planner) -> None:
         planner.plan([0.3, 0.0, 0.17])  # inside the top board
     with pytest.raises(SettingsError, match="unknown"):
         arm_trajopt_settings(via_point=3)
+    with pytest.raises(SettingsError, match="max_rounds"):
+        arm_trajopt_settings(max_rounds=0)
+    with pytest.raises(SettingsError, match="sweep_margin"):
+        arm_trajopt_settings(sweep_margin=-1e-3)
     with pytest.raises(SceneError, match="joints"):
         save_arm_demonstrations("unused.npz", _tiny_demos(), np.zeros((3, 6)))
 
@@ -182,8 +187,8 @@ def test_lower_bounds_never_exceed_coal(planner) -> None:
     rng = np.random.default_rng(3)
     res = planner.plan(START)
     q = np.vstack([rng.uniform(robot.lower, robot.upper, (40, 6)), res.joints])
-    _, verts, rot = planner._placements(q)
-    lb = planner._lower_bounds(verts, rot)
+    _, verts, rot = planner.hull_clearance.placements(q)
+    lb = planner.hull_clearance.lower_bounds(verts, rot)
     exact = planner.clearance(q)
     counted = np.isfinite(exact)
     assert np.array_equal(np.isfinite(lb), counted)
@@ -193,11 +198,11 @@ def test_lower_bounds_never_exceed_coal(planner) -> None:
     top = [o.name for o in scene.obstacles].index("shelf_top")
     ik = solve_ik(robot, [0.31, 0.0, 0.175 + 0.015 + scene.safety_distance])
     assert ik.success[0]
-    _, verts, rot = planner._placements(ik.q)
+    _, verts, rot = planner.hull_clearance.placements(ik.q)
     k = planner.hull_names.index("payload")
     d = planner.clearance(ik.q)[0, k, top]
     assert d == pytest.approx(scene.safety_distance, abs=1e-6)
-    assert planner._lower_bounds(verts, rot)[0, k, top] == pytest.approx(d, abs=1e-9)
+    assert planner.hull_clearance.lower_bounds(verts, rot)[0, k, top] == pytest.approx(d, abs=1e-9)
 
 
 def test_assembled_derivatives_match_casadi_ad_and_finite_differences(planner) -> None:
@@ -258,12 +263,14 @@ def test_reused_blocks_and_casadi_reference_give_the_same_plan(planner) -> None:
     np.testing.assert_allclose(reused.joints, fresh.joints, atol=1e-12)
     np.testing.assert_allclose(ref.joints, fresh.joints, atol=1e-6)
     assert ref.pairs == fresh.pairs and ref.rounds == fresh.rounds
-    with pytest.raises(TrajOptError, match="derivatives"):
+    with pytest.raises(SettingsError, match="derivatives"):
         ArmPlanner(scene, robot, arm_trajopt_settings(derivatives="finite"))
-    with pytest.raises(TrajOptError, match="guesses"):
+    with pytest.raises(SettingsError, match="guesses"):
         ArmPlanner(scene, robot, arm_trajopt_settings(guesses=("straight",)))
-    with pytest.raises(TrajOptError, match="guesses"):
+    with pytest.raises(SettingsError, match="guesses"):
         ArmPlanner(scene, robot, arm_trajopt_settings(guesses=()))
+    with pytest.raises(TrajOptError, match="guess"):
+        planner.payload_path(START, guess="straight")  # not a setting: the planner's error
 
 
 def test_batched_ik_lift_matches_sequential_and_falls_back(planner, monkeypatch) -> None:

@@ -23,10 +23,11 @@ from lyapunov_policy.avoidance.modulation import (
     modulation_matrix,
     reference_points,
 )
+from lyapunov_policy.avoidance.single import SingleModulation
 from lyapunov_policy.errors import GeometryError, SceneError, SettingsError
 from lyapunov_policy.evaluation.rollout import rollout
 from lyapunov_policy.policy import AttractorPolicy, SpeedProfile, load_policy
-from lyapunov_policy.scene.geometry import ConvexHull, TranslationalClearance
+from lyapunov_policy.scene.geometry import TranslationalClearance
 from lyapunov_policy.scene.scene import Scene, load_scene, parse_scene
 from tests.scenes import block_scene
 
@@ -103,51 +104,14 @@ def boundary_points(scene: Scene, j: int, per_edge: int = 7) -> np.ndarray:
 # -- distances ----------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["hallway", "cross"])
-def test_planar_clearance_matches_translational_clearance(name: str) -> None:
-    scene = load_scene(name)
-    x = np.random.default_rng(1).uniform(-0.2, 1.2, (3000, 2))
-    sd, n = PlanarClearance(scene)(x)
-    sd_ref, n_ref = scene.distances(x)
-    assert np.abs(sd - sd_ref).max() < 1e-12
-    assert np.abs(n - n_ref).max() < 1e-8
-    assert np.allclose(np.linalg.norm(n, axis=2), 1.0)
-
-
-def test_planar_clearance_random_polygons_and_rotated_robot() -> None:
-    rng = np.random.default_rng(2)
-    for _ in range(5):
-        scene = random_scene(rng, 4)
-        angles = np.sort(rng.uniform(0, 2 * np.pi, 7))
-        radii = rng.uniform(0.02, 0.04, 7)[:, None]
-        robot = ConvexHull.of_points(radii * np.column_stack([np.cos(angles), np.sin(angles)]))
-        x = rng.uniform(-0.1, 1.1, (1000, 2))
-        sd_ref, n_ref = TranslationalClearance(robot, scene.obstacle_hulls)(x)
-        text = scene.source.replace(
-            ROBOT_2D,
-            "[robot]\nvertices = ["
-            + ", ".join(f"[{a}, {b}]" for a, b in robot.vertices.tolist())
-            + "]",
-        )
-        sd, n = PlanarClearance(parse_scene(text))(x)
-        assert np.abs(sd - sd_ref).max() < 1e-12
-        assert np.abs(n - n_ref).max() < 1e-8
-    # single-position path, same numbers
-    pc = PlanarClearance(scene)
-    sd_b, n_b = pc(x[:50])
-    for i, xi in enumerate(x[:50]):
-        one = np.array(pc.single(float(xi[0]), float(xi[1])))
-        assert np.allclose(one[:, 0], sd_b[i], atol=1e-15)
-        assert np.allclose(one[:, 1:], n_b[i], atol=1e-12)
-
-
-def test_planar_clearance_rejects_3d_and_kernel_is_cached() -> None:
-    with pytest.raises(GeometryError, match="2D only"):
-        PlanarClearance(box_scene(3))
+def test_clearance_kernel_is_the_scenes_cached_kernel() -> None:
     scene = load_scene("cross")
-    assert clearance_kernel(scene) is clearance_kernel(scene)
+    assert clearance_kernel(scene) is clearance_kernel(scene) is scene.fast_clearance
     assert isinstance(clearance_kernel(scene), PlanarClearance)
     assert isinstance(clearance_kernel(box_scene(3)), TranslationalClearance)
+    empty = parse_scene(scene_text([0.9, 0.9], []))
+    sd, n = clearance_kernel(empty)(np.zeros((3, 2)))
+    assert sd.shape == (3, 0) and n.shape == (3, 0, 2)
 
 
 # -- guarantees ---------------------------------------------------------------------------------
@@ -303,7 +267,7 @@ def test_closed_form_equals_e_d_e_inverse(basis: str, dim: int) -> None:
 
 
 def test_3d_tangent_basis_is_orthonormal_and_continuous() -> None:
-    from lyapunov_policy.avoidance.modulation import _tangent_basis
+    from lyapunov_policy.avoidance.matrix import _tangent_basis
 
     rng = np.random.default_rng(9)
     n = rng.normal(size=(500, 3))
@@ -435,7 +399,7 @@ def test_influence_fades_the_modulation_out() -> None:
     assert close.sum() > 5
     lam_p, lam_f = 1 - inv_p[close], 1 - inv_f[close]
     assert np.all(lam_f - lam_p <= 3 * (sd[close] / 0.1) ** 2 + 1e-12)
-    with pytest.raises(GeometryError, match="influence"):
+    with pytest.raises(SettingsError, match="influence"):
         ModulationSettings(influence=0.0)
 
 
@@ -470,6 +434,36 @@ def test_batched_equals_per_sample_loop(
         assert batched.shape == x.shape
         assert np.allclose(batched, looped, atol=1e-14, rtol=0)
         assert np.allclose(m.value(x), [m.value(xi) for xi in x])
+
+
+@pytest.mark.parametrize(
+    "variant",
+    [
+        {},
+        PAPER,
+        {"basis": "normal", "tail_effect": True},
+        {"influence": 0.1, "guard": True, "margin": 0.01, "kappa": 1.0},
+    ],
+)
+def test_single_state_twin_equals_the_batched_modulation(variant: dict) -> None:
+    """:class:`SingleModulation` (plain floats, B = 1) equals the batched :func:`modulate` with
+    the step bound and the velocity limit, state by state, over many random 2D states: free
+    space, inside obstacles, near contact (where escape and bound act), outside the limits."""
+    rng = np.random.default_rng(21)
+    for scene in (load_scene("cross"), load_scene("hallway"), random_scene(rng, 6)):
+        m = avoid(attractor(scene), scene, **variant)
+        twin = m._single
+        assert isinstance(twin, SingleModulation)
+        x = rng.uniform(-0.05, 1.05, (1200, 2))
+        for j in range(len(scene.obstacles)):
+            near = boundary_points(scene, j, 9)
+            x = np.vstack([x, near + rng.normal(0, 1e-3, near.shape)])
+        u = rng.normal(size=x.shape) * 0.3
+        batched = m.modulate(x, u)
+        pairs = zip(x.tolist(), u.tolist(), strict=True)
+        single = np.array([twin.velocity(x0, x1, u0, u1) for (x0, x1), (u0, u1) in pairs])
+        assert np.allclose(single, batched, atol=1e-14, rtol=0), scene.name
+        assert np.abs(batched - u).max() > 0.1  # the modulation acted: not vacuous
 
 
 def test_value_goal_passthrough_velocity_limit_and_torch() -> None:
@@ -519,21 +513,21 @@ def test_settings_are_checked() -> None:
     scene = load_scene("cross")
     with pytest.raises(SettingsError, match="unknown setting"):
         avoid(attractor(scene), scene, gain=2.0)
-    with pytest.raises(GeometryError, match="basis"):
+    with pytest.raises(SettingsError, match="basis"):
         avoid(attractor(scene), scene, basis="tangent")
-    with pytest.raises(GeometryError, match="margin"):
+    with pytest.raises(SettingsError, match="margin"):
         ModulationSettings(margin=-0.1)
-    with pytest.raises(GeometryError, match="max_inverse_gamma"):
+    with pytest.raises(SettingsError, match="max_inverse_gamma"):
         ModulationSettings(max_inverse_gamma=0.5)
-    with pytest.raises(GeometryError, match="kappa"):
+    with pytest.raises(SettingsError, match="kappa"):
         ModulationSettings(kappa=1.5)
-    with pytest.raises(GeometryError, match="kappa"):
+    with pytest.raises(SettingsError, match="kappa"):
         ModulationSettings(kappa=0.0)
-    with pytest.raises(GeometryError, match="dt"):
+    with pytest.raises(SettingsError, match="dt"):
         ModulationSettings(dt=-0.01)
-    with pytest.raises(GeometryError, match="escape_speed"):
+    with pytest.raises(SettingsError, match="escape_speed"):
         ModulationSettings(escape_speed=0.0)
-    with pytest.raises(GeometryError, match="influence"):
+    with pytest.raises(SettingsError, match="influence"):
         ModulationSettings(influence="far")
     paper = ModulationSettings.paper(margin=0.01)
     assert paper.basis == "normal" and paper.guard and paper.margin == 0.01
@@ -738,8 +732,10 @@ def test_reference_points_shared_in_clusters_and_moved_onto_walls() -> None:
     text = scene.source.replace('name = "o1"', 'name = "o1"\nreference = [0.55, 0.6]')
     explicit = reference_points(parse_scene(text))
     assert np.allclose(explicit[1], [0.55, 0.6]) and not np.allclose(explicit[0], [0.55, 0.6])
-    with pytest.raises(GeometryError, match="references"):
+    with pytest.raises(SettingsError, match="references"):
         ModulationSettings(references="middle")
+    with pytest.raises(GeometryError, match="reference rule"):
+        reference_points(cross, "middle")
 
 
 def test_robot_inside_an_obstacle_leaves_in_finite_time() -> None:

@@ -1,4 +1,5 @@
-"""Collecting demonstrations: serial, process pool and Dask back ends, failures, files, CLI."""
+"""Collecting demonstrations: serial, process pool and Dask back ends, failures, files (the CLI's
+collect and plot-demos are tested in tests/test_cli.py)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,6 @@ import numpy as np
 import pytest
 
 from lyapunov_policy import __version__, load_demonstrations, load_scene, parse_scene
-from lyapunov_policy.cli.main import main
 from lyapunov_policy.demos.collect import CollectionError, collect, select_starts
 from lyapunov_policy.demos.trajopt import NO_PATH, StartError, TrajOptError, get_planner
 from tests.scenes import DIVIDED
@@ -162,43 +162,6 @@ def test_dataset_round_trip(tmp_path, hallway, serial):
     assert parse_scene(back.scene).name == "hallway"
     train, val = back.split(0.25, seed=3)
     assert train.n_trajectories == 3 and val.n_trajectories == 1
-
-
-def test_cli_collect_and_plot_demos(tmp_path, capsys):
-    out = tmp_path / "demos.npz"
-    png = tmp_path / "demos.png"
-    assert main(["collect", "hallway", "-o", str(out), "--limit", "3", "--workers", "1",
-                 "--quiet"]) == 0  # fmt: skip
-    assert "saved 3 demonstrations" in capsys.readouterr().out
-    demos = load_demonstrations(out)
-    assert demos.n_trajectories == 3 and demos.metadata["n_starts"] == 3
-    assert main(["plot-demos", str(out), "-o", str(png)]) == 0
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["demos.npz", "demos.png"]
-
-
-def test_cli_reports_bad_input(tmp_path, capsys):
-    assert main(["collect", "no_such_scene", "-o", str(tmp_path / "x.npz")]) == 2
-    assert "no such scene file" in capsys.readouterr().err
-    bad = tmp_path / "bad.npz"
-    bad.write_bytes(b"not a zip")
-    assert main(["plot-demos", str(bad), "-o", str(tmp_path / "x.png")]) == 2
-    assert "cannot read" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main(["collect", "hallway", "-o", str(tmp_path / "x.npz"), "--limit", "0"])
-
-
-def test_ctrl_c_during_collection_leaves_no_file(tmp_path, monkeypatch, capsys):
-    import lyapunov_policy.demos.collect as collect_module
-
-    def interrupted(*args, **kwargs):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(collect_module, "solve_starts", interrupted)
-    out = tmp_path / "demos.npz"
-    assert main(["collect", "hallway", "-o", str(out), "--limit", "2", "--quiet"]) == 130
-    assert "interrupted" in capsys.readouterr().err
-    assert list(tmp_path.iterdir()) == []
 
 
 def test_plot_without_a_stored_scene_and_3d_rejected(tmp_path, serial):

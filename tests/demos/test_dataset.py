@@ -71,8 +71,11 @@ def test_goal_tolerance_check():
     demos = make(k=2, n=5)
     p = demos.positions.copy()
     p[-1] += 0.5
-    with pytest.raises(DatasetError, match=r"trajectory 1 ends 0\.7071"):
+    with pytest.raises(DatasetError, match=r"demonstration 1 ends 0\.7071"):
         Demonstrations(p, demos.velocities, demos.lengths, demos.goal, 0.1, goal_tolerance=1e-3)
+    np.testing.assert_allclose(demos.end_errors(), 0.0)
+    bad = Demonstrations(p, demos.velocities, demos.lengths, demos.goal, 0.1)
+    np.testing.assert_allclose(bad.end_errors(), [0.0, np.sqrt(0.5)])
 
 
 def test_corrupt_file(tmp_path):

@@ -11,6 +11,7 @@ from lyapunov_policy.demos.trajopt import (
     NO_PATH,
     StartError,
     TrajOptError,
+    TrajOptSettings,
     get_planner,
     plan_demonstration,
     resample,
@@ -152,10 +153,14 @@ def test_bad_starts_raise_naming_the_start(hallway, start, match):
 
 
 def test_bad_settings_raise(hallway):
-    with pytest.raises(TrajOptError, match="formulation"):
+    with pytest.raises(SettingsError, match="formulation"):
         trajopt_settings(formulation="corners")
-    with pytest.raises(TrajOptError, match="via_points"):
+    with pytest.raises(SettingsError, match="via_points"):
         trajopt_settings(via_points=1)
+    with pytest.raises(SettingsError, match="mu_oracle"):
+        trajopt_settings(mu_oracle="fast")
+    with pytest.raises(SettingsError, match="graph_step"):
+        TrajOptSettings(graph_step=-0.1)  # checked on direct construction too
     with pytest.raises(SettingsError, match="unknown setting"):
         trajopt_settings(max_iterations=3)
     with pytest.raises(TrajOptError, match="dt"):

@@ -7,6 +7,7 @@ import pytest
 
 from lyapunov_policy import Demonstrations, evaluate, parse_scene
 from lyapunov_policy.errors import SettingsError
+from lyapunov_policy.evaluation.evaluate import EvaluateSettings
 from lyapunov_policy.policy import AttractorPolicy, SpeedProfile
 
 SCENE = parse_scene(
@@ -85,3 +86,9 @@ def test_grid_subsample_and_bad_settings():
     assert ev.convergence["grid"]["runs"] == 25
     with pytest.raises(SettingsError, match="unknown setting"):
         evaluate(POLICY, SCENE, demos(False), colour="red")
+    with pytest.raises(SettingsError, match="max_grid_starts"):
+        evaluate(POLICY, SCENE, demos(False), max_grid_starts=0)
+    with pytest.raises(SettingsError, match="dt"):
+        evaluate(POLICY, SCENE, demos(False), dt=-0.1)
+    with pytest.raises(SettingsError, match="seed"):
+        EvaluateSettings(seed=1.5)  # type: ignore[arg-type]

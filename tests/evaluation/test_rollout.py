@@ -1,5 +1,5 @@
 """Batched rollouts: bookkeeping against planted policies, batched == one-by-one, file round
-trip, the CLI (rollout, plot-field) and the field plot."""
+trip and the field plot (the CLI's rollout and plot-field are tested in tests/test_cli.py)."""
 
 from __future__ import annotations
 
@@ -9,16 +9,9 @@ import numpy as np
 import pytest
 
 from lyapunov_policy.avoidance.modulation import PAPER, avoid
-from lyapunov_policy.cli.main import main
 from lyapunov_policy.errors import DatasetError
-from lyapunov_policy.evaluation.rollout import (
-    Rollouts,
-    dense_check,
-    dense_free_starts,
-    dense_grid_step,
-    load_rollouts,
-    rollout,
-)
+from lyapunov_policy.evaluation.dense import dense_check, dense_free_starts, dense_grid_step
+from lyapunov_policy.evaluation.rollout import Rollouts, load_rollouts, rollout
 from lyapunov_policy.policy import AttractorPolicy, Policy, SpeedProfile
 from lyapunov_policy.scene.scene import Scene, load_scene, parse_scene
 from tests.scenes import block_scene
@@ -232,44 +225,6 @@ def test_bad_arguments_raise() -> None:
         rollout(p, scene, np.zeros((3, 3)))
     with pytest.raises(ValueError, match="NaN"):
         rollout(p, scene, [[np.nan, 0.1]])
-
-
-def test_cli_rollout_and_plot_field(tmp_path, capsys) -> None:
-    scene = load_scene("hallway")
-    model = attractor(scene).save(tmp_path / "attractor.lp")
-    out = tmp_path / "runs.npz"
-    rc = main(
-        ["rollout", str(model), "--scene", "hallway", "--avoid", "--steps", "800", "-o", str(out)]
-    )
-    assert rc == 0
-    text = capsys.readouterr().out
-    runs = load_rollouts(out)
-    s = runs.summary()
-    assert f"reached {s['reached']}, collided {s['collided']}, stuck {s['stuck']}" in text
-    assert len(runs) == len(scene.valid_starts()) and runs.steps == 800
-    assert s["collided"] == 0
-    png = tmp_path / "field.png"
-    rc = main(
-        [
-            *("plot-field", str(model), "--scene", "hallway", "--avoid", "--influence", "0.1"),
-            *("--rollouts", str(out), "--resolution", "40", "-o", str(png)),
-        ]
-    )
-    assert rc == 0 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    # a modulated model carries its scene; --avoid on it is an error
-    mod = avoid(attractor(scene), scene).save(tmp_path / "mod.lp")
-    rc = main(["rollout", str(mod), "--starts", "grid", "--summary-only", "-o", str(out)])
-    assert rc == 0 and load_rollouts(out).positions is None
-    assert main(["rollout", str(mod), "--avoid", "-o", str(out)]) == 2
-    assert "already modulated" in capsys.readouterr().err
-    assert main(["rollout", str(model), "-o", str(out)]) == 2  # no scene anywhere
-    assert "pass --scene" in capsys.readouterr().err
-    assert (
-        main(["rollout", str(model), "--scene", "hallway", "--basis", "reference", "-o", "x"]) == 2
-    )
-    assert "only apply with --avoid" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main(["rollout", str(model), "--scene", "hallway", "--dt", "-1", "-o", str(out)])
 
 
 def test_plot_field_masks_obstacles_and_draws_streamlines() -> None:

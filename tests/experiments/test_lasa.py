@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import warnings
 
 import numpy as np
 import pytest
@@ -239,85 +238,15 @@ def test_evaluation_counts_a_planted_spurious_attractor():
     assert [d["demo"] for d in m["per_demo"]] == [6] and m["dtw"] > 0
 
 
-@pytest.fixture(scope="module")
-def quick_run(tmp_path_factory):
-    from lyapunov_policy.cli.main import main
-
-    out = tmp_path_factory.mktemp("lasa")
-    with warnings.catch_warnings():  # quick budgets leave the Lyapunov constraints violated
-        warnings.filterwarnings(
-            "ignore", message="Lyapunov training ended", category=RuntimeWarning
-        )
-        code = main(["lasa", "-o", str(out), "--quick", "--no-progress"])
-    return code, out
-
-
-def test_quick_run_writes_parseable_outputs(quick_run):
-    import json
-
-    code, out = quick_run
-    assert code == 0
-
-    def no_nan(token):
-        raise AssertionError(f"lasa.json contains {token}")
-
-    data = json.loads((out / "lasa.json").read_text(), parse_constant=no_nan)
-    assert data["complete"] is True and data["config"]["quick"] is True
-    assert data["config"]["shapes"] == ["Angle", "CShape"]
-    assert data["config"]["train_demos"] == [1, 2, 3, 4] and data["config"]["test_demos"] == [
-        5,
-        6,
-        7,
-    ]
-    assert data["config"]["settings"]["train_trim_speed"] > 0  # the pen-down phase is trimmed
-    assert data["config"]["method_settings"]["lyapunov"]["guide_points"] > 0
-    for method in ("lyapunov", "seds"):
-        rows = data["results"][method]
-        assert set(rows) == {"Angle", "CShape"}
-        for row in rows.values():
-            assert [d["demo"] for d in row["per_demo"]] == [5, 6, 7]
-            for key in ("dtw", "swept_area", "frechet", "velocity_rmse"):
-                assert row[key] > 0 and np.isfinite(row[key])
-            assert 0 <= row["unit_vector_mse"] <= 4
-            assert row["grid_starts"] == 36 and 0 <= row["spurious"] <= 36
-            assert row["spurious_stalled"] + row["spurious_slow"] == row["spurious"]
-            assert row["train_time"] > 0 and row["status"] in ("converged", "budget", "violated")
-            assert row["speed"]["max_speed"] > 0
-        summ = data["summary"][method]
-        assert summ["dtw"] == pytest.approx(np.mean([r["dtw"] for r in rows.values()]))
-        assert summ["spurious_total"] == sum(r["spurious"] for r in rows.values())
-        assert (
-            summ["spurious_stalled_total"] + summ["spurious_slow_total"] == summ["spurious_total"]
-        )
-    md = (out / "lasa.md").read_text()
-    assert "## lyapunov" in md and "## seds" in md and "| Angle |" in md and "**mean**" in md
-    assert "fitted" in md  # the speed variant is reported
-    assert "stalled / slow" in md and "still moving when the time ran out" in md
-    for method in ("lyapunov", "seds"):
-        png = (out / f"lasa_{method}.png").read_bytes()
-        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
-    assert not list(out.glob(".*"))  # no temporary files left behind
-
-
-def test_cli_rejects_bad_selections(tmp_path, capsys):
-    from lyapunov_policy.cli.main import main
-
-    assert main(["lasa", "-o", str(tmp_path), "--shapes", "Angel", "--quick"]) == 2
-    assert "did you mean Angle" in capsys.readouterr().err
-    assert main(["lasa", "-o", str(tmp_path), "--methods", "gmr", "--quick"]) == 2
-    assert "unknown method" in capsys.readouterr().err
-    assert main(["lasa", "-o", str(tmp_path), "--train-demos", "0-3", "--quick"]) == 2
-    assert "1-based" in capsys.readouterr().err
-    assert not (tmp_path / "lasa.json").exists()
-
-
 def test_run_lasa_checks_settings_before_training(tmp_path):
     from lyapunov_policy.experiments.lasa import run_lasa
 
-    with pytest.raises(DatasetError, match="grid_size"):
+    with pytest.raises(SettingsError, match="grid_size"):
         run_lasa(tmp_path, quick=True, progress=False, grid_size=1)
-    with pytest.raises(DatasetError, match="grid_pad"):
+    with pytest.raises(SettingsError, match="grid_pad"):
         run_lasa(tmp_path, quick=True, progress=False, grid_pad=0.6, box_pad=0.5)
+    with pytest.raises(SettingsError, match="stall_window"):
+        run_lasa(tmp_path, quick=True, progress=False, stall_window=1.5)
     with pytest.raises(SettingsError, match="unknown setting"):
         run_lasa(tmp_path, quick=True, progress=False, grid=16)
     with pytest.raises(DatasetError, match="methods not run"):

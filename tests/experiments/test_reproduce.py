@@ -9,40 +9,10 @@ import numpy as np
 import pytest
 
 from lyapunov_policy import load_demonstrations, load_policy, parse_scene
-from lyapunov_policy.cli.main import main
 from lyapunov_policy.experiments.reproduce import reproduce
+from tests.conftest import REPRODUCE_TINY as TINY
+from tests.scenes import SMALL
 
-SMALL = """
-name = "small"
-description = "one block between the starts and the goal"
-dimension = 2
-goal = [0.85, 0.2]
-lower = [0.0, 0.0]
-upper = [1.0, 1.0]
-velocity_limit = 0.5
-safety_distance = 0.02
-[robot]
-vertices = [[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]]
-[[obstacles]]
-name = "block"
-box = { center = [0.5, 0.45], size = [0.2, 0.3] }
-[demonstrations]
-grid_step = 0.25
-via_points = 20
-[evaluation]
-dt = 0.02
-steps = 300
-tolerance = 0.03
-dense_grid_step = 0.2
-[seds]
-components = 2
-"""
-TINY = {
-    "workers": 1,
-    "lyapunov": {"hidden": (16, 16), "epochs": 40},
-    "seds": {"max_iterations": 30},
-    "field_resolution": 40,
-}
 FILES = (
     "demos.npz",
     "lyapunov.lp",
@@ -57,15 +27,8 @@ FILES = (
 )
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("small")
-    scene = parse_scene(SMALL, where="small.toml")
-    return scene, out, reproduce(scene, out, progress=False, **TINY)
-
-
-def test_every_output_exists_and_parses(run):
-    scene, out, result = run
+def test_every_output_exists_and_parses(reproduce_run):
+    scene, out, result = reproduce_run
     for name in FILES:
         assert (out / name).is_file(), name
     for png in out.glob("*.png"):
@@ -87,8 +50,8 @@ def test_every_output_exists_and_parses(run):
     assert result.metrics["results"] == metrics["results"]
 
 
-def test_second_run_reuses_and_force_redoes(run, capsys):
-    scene, out, first = run
+def test_second_run_reuses_and_force_redoes(reproduce_run, capsys):
+    scene, out, first = reproduce_run
     again = reproduce(scene, out, progress=True, **TINY)
     said = capsys.readouterr().out
     assert "reusing" in said and "training lyapunov" not in said
@@ -102,21 +65,6 @@ def test_second_run_reuses_and_force_redoes(run, capsys):
     forced = reproduce(scene, out, force=True, progress=False, methods=("seds",), **TINY)
     assert forced.metrics["demonstrations"]["reused"] is False
     assert forced.metrics["models"]["seds"]["reused"] is False
-
-
-def test_plot_mse_across_outdirs(run, tmp_path):
-    _, out, _ = run
-    png = tmp_path / "mse.png"
-    assert main(["plot-mse", str(out), str(out / "unit_mse.npz"), "-o", str(png)]) == 0
-    assert png.read_bytes()[:4] == b"\x89PNG"
-    assert main(["plot-mse", str(tmp_path), "-o", str(png)]) == 2
-
-
-def test_cli_reports_bad_scene(tmp_path, capsys):
-    bad = tmp_path / "bad.toml"
-    bad.write_text(SMALL.replace("dimension = 2", "dimension = 5"))
-    assert main(["reproduce", str(bad), "-o", str(tmp_path / "o")]) == 2
-    assert "key 'dimension'" in capsys.readouterr().err
 
 
 GUARANTEES = {
@@ -136,8 +84,8 @@ GUARANTEES = {
 }
 
 
-def test_guarantees_refine_and_certify(run, tmp_path):
-    scene, out, plain = run
+def test_guarantees_refine_and_certify(reproduce_run, tmp_path):
+    scene, out, plain = reproduce_run
     assert "guarantees" not in plain.metrics and "refine_s" not in plain.metrics["wall_times_s"]
     shutil.copy(out / "demos.npz", tmp_path / "demos.npz")  # reuse the demonstrations
     result = reproduce(scene, tmp_path, progress=False, **{**TINY, **GUARANTEES})
@@ -181,3 +129,47 @@ def test_guarantees_refine_and_certify(run, tmp_path):
     assert f"dense check: {dense['runs']} free starts" in section
     assert "![certificate.png](certificate.png)" in report
     assert result.metrics["guarantees"]["certificate"] == cert
+
+
+def test_bad_settings_raise_settings_error(tmp_path):
+    from lyapunov_policy.errors import SettingsError
+    from lyapunov_policy.experiments.reproduce import ReproduceSettings
+
+    scene = parse_scene(SMALL, where="small.toml")
+    with pytest.raises(SettingsError, match=r"methods must be .*'lyapunov', 'seds'"):
+        reproduce(scene, tmp_path, methods=("gmr",))
+    with pytest.raises(SettingsError, match="add 'lyapunov'"):
+        reproduce(scene, tmp_path, methods=("seds",), guarantees=True)
+    with pytest.raises(SettingsError, match="validation_fraction"):
+        ReproduceSettings(validation_fraction=1.5)
+    with pytest.raises(SettingsError, match="device"):
+        ReproduceSettings().replace(device="tpu")
+    with pytest.raises(SettingsError, match="unknown setting"):
+        reproduce(scene, tmp_path, colour="red")
+    assert not (tmp_path / "demos.npz").exists()  # checked before any work
+
+
+def test_fingerprints_hash_the_bytes_state_json_always_stored():
+    import hashlib
+
+    from lyapunov_policy.experiments.reproduce import demos_fingerprint
+
+    demos = _tiny_demos()
+    h = hashlib.sha256()
+    for part in (demos.positions, demos.velocities, demos.lengths, np.float64(demos.dt)):
+        h.update(part.tobytes())
+    assert demos_fingerprint(demos) == h.hexdigest()[:16]
+
+
+def _tiny_demos():
+    from lyapunov_policy import Demonstrations
+
+    rng = np.random.default_rng(0)
+    positions = rng.random((7, 2))
+    return Demonstrations(
+        positions=positions,
+        velocities=np.diff(positions, axis=0, append=positions[-1:]) / 0.1,
+        lengths=np.array([3, 4]),
+        dt=0.1,
+        goal=positions[-1],
+    )

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from lyapunov_policy import load_scene
-from lyapunov_policy.arm.robot import meca500, solve_ik
-from lyapunov_policy.arm.sim import robot_clearance
+from lyapunov_policy.arm.clearance import robot_clearance
+from lyapunov_policy.arm.ik import solve_ik
+from lyapunov_policy.arm.meca500 import meca500
 from lyapunov_policy.arm.trajopt import top_height
-from lyapunov_policy.errors import LyapunovPolicyError, SceneError, SettingsError
+from lyapunov_policy.errors import SceneError, SettingsError
 
 pytest.importorskip("mujoco")
 
@@ -76,7 +77,11 @@ def test_tiny_reproduce_arm(tmp_path) -> None:
 def test_bad_input(tmp_path) -> None:
     with pytest.raises(SceneError, match="3D"):
         reproduce_arm("hallway", tmp_path)
-    with pytest.raises(LyapunovPolicyError, match="unknown method"):
+    with pytest.raises(SettingsError, match=r"methods must be .*'lyapunov', 'seds'"):
         reproduce_arm("shelf", tmp_path, methods=("gmr",))
+    with pytest.raises(SettingsError, match="methods is empty"):
+        reproduce_arm("shelf", tmp_path, methods=())
+    with pytest.raises(SettingsError, match="backend"):
+        reproduce_arm("shelf", tmp_path, backend="gazebo")
     with pytest.raises(SettingsError, match="unknown setting"):
         reproduce_arm("shelf", tmp_path, random_start=3)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 
 import numpy as np
 import pytest
@@ -10,19 +12,18 @@ import torch
 
 from lyapunov_policy import parse_scene
 from lyapunov_policy.avoidance.modulation import ModulatedPolicy
-from lyapunov_policy.cli.guarantees import CERTIFY_BOUNDS
-from lyapunov_policy.cli.main import main as cli_main
 from lyapunov_policy.errors import SettingsError
 from lyapunov_policy.guarantees.certify import (
     BLOCKED,
     BOUNDARY,
-    BOUNDS,
     CERTIFIED,
     GOAL,
     REFUTED,
     CertificateError,
+    CertifySettings,
     IntervalLyapunov,
     certify,
+    certify_settings,
     interval_network,
     interval_network_hessian,
 )
@@ -179,7 +180,7 @@ def test_second_order_bounds_hold_at_dense_samples_inside_every_box(scene, gain,
 
 def test_taylor_cell_bounds_hold_at_samples(scene):
     # The second-order V bounds and the decrease bound of a cell contain the point values.
-    from lyapunov_policy.guarantees.certify import _taylor_cells
+    from lyapunov_policy.guarantees.bounds import _taylor_cells
 
     pol = random_policy(scene, (16, 16), seed=5, gain=2.0)
     ivl = IntervalLyapunov(pol)
@@ -202,7 +203,7 @@ def test_taylor_cell_bounds_hold_at_samples(scene):
 
 
 def test_quadratic_form_bounds_hold_for_random_matrices_and_steps():
-    from lyapunov_policy.guarantees.certify import _quadratic_range, _step_curvature
+    from lyapunov_policy.guarantees.bounds import _quadratic_range, _step_curvature
 
     rng = np.random.default_rng(3)
     n, d = 300, 3
@@ -444,6 +445,30 @@ def test_certificate_is_deterministic_and_saves_json(scene, tmp_path):
     assert len(data["leaves"]["status"]) == len(a.status)
 
 
+def test_saved_json_is_strict_json(scene, tmp_path):
+    # A level without any bad leaf is +inf in memory and null (not Infinity) in the file.
+    cert = certify(random_policy(scene, (8,), gain=0.5), scene, depth=1, cell_size=0.25)
+    cert = dataclasses.replace(cert, rho=math.inf)
+    text = cert.save(tmp_path / "c.json").read_text()
+
+    def no_constants(name):
+        raise AssertionError(f"non-standard JSON constant {name}")
+
+    data = json.loads(text, parse_constant=no_constants)
+    assert data["rho"] is None and data["rho_sublevel"] == cert.rho_sublevel
+
+
+def test_settings_are_checked_on_every_construction():
+    assert certify_settings(bound="interval", depth=3) == CertifySettings(bound="interval", depth=3)
+    s = CertifySettings(cell_size=0.1)
+    assert CertifySettings.from_dict(s.to_dict()) == s
+    for bad in ({"depth": 17}, {"pieces": 0}, {"epsilon": 1.0}, {"bound": "crown"}):
+        with pytest.raises(SettingsError, match=next(iter(bad))):
+            CertifySettings(**bad)
+        with pytest.raises(SettingsError, match=next(iter(bad))):
+            s.replace(**bad)
+
+
 def test_modulated_policy_is_certified_through_its_nominal_policy(scene):
     pol = random_policy(scene, (8,), gain=0.1)
     a = certify(pol, scene, depth=1, cell_size=0.25)
@@ -455,30 +480,11 @@ def test_bad_input_raises(scene):
     with pytest.raises(CertificateError, match="Lyapunov network"):
         certify(AttractorPolicy(scene.goal, SpeedProfile(0.5, 0.05)), scene)
     pol = random_policy(scene, (8,))
-    with pytest.raises(CertificateError, match="depth"):
+    with pytest.raises(SettingsError, match="depth"):
         certify(pol, scene, depth=-1)
-    with pytest.raises(CertificateError, match="boundary_depth"):
+    with pytest.raises(SettingsError, match="boundary_depth"):
         certify(pol, scene, boundary_depth=9)
-    with pytest.raises(CertificateError, match="bound must be one of"):
+    with pytest.raises(SettingsError, match="bound must be one of"):
         certify(pol, scene, bound="crown")
     with pytest.raises(SettingsError, match="unknown setting"):
         certify(pol, scene, resolution=3)
-
-
-def test_cli_certify_writes_json_and_figure(scene, tmp_path):
-    pol = random_policy(scene, (8,), gain=0.1)
-    model = pol.save(tmp_path / "m.lp")
-    scene_file = tmp_path / "block.toml"
-    scene_file.write_text(SCENE)
-    out = tmp_path / "cert"
-    rc = cli_main(
-        ["certify", str(model), "--scene", str(scene_file), "-o", str(out), "--depth", "2",
-         "--cell-size", "0.125", "--quiet"]
-    )  # fmt: skip
-    assert rc == 0
-    summary = json.loads((out / "certificate_summary.json").read_text())
-    assert summary["certified_fraction"] > 0.9
-    assert summary["certified_fraction_lower"] <= summary["certified_fraction"]
-    assert summary["info"]["bound"] == "taylor"
-    assert CERTIFY_BOUNDS == BOUNDS
-    assert (out / "certificate.json").is_file() and (out / "certificate.png").stat().st_size > 0

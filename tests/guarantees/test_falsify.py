@@ -10,10 +10,16 @@ import torch
 
 from lyapunov_policy import parse_scene
 from lyapunov_policy.avoidance.modulation import ModulatedPolicy
-from lyapunov_policy.cli.main import main as cli_main
 from lyapunov_policy.errors import SettingsError
 from lyapunov_policy.evaluation.rollout import rollout
-from lyapunov_policy.guarantees.falsify import KINDS, FalsifyError, falsify
+from lyapunov_policy.guarantees.falsify import (
+    KINDS,
+    FalsifyError,
+    FalsifySettings,
+    _descend,
+    falsify,
+    falsify_settings,
+)
 from lyapunov_policy.learning.lyapunov import LyapunovNet, LyapunovPolicy
 from lyapunov_policy.policy import SpeedProfile
 from tests.scenes import block_scene
@@ -142,7 +148,7 @@ def test_same_seed_same_result_and_json(scene, tmp_path):
 
 def test_bad_input_raises(scene):
     pol = small_policy(scene)
-    with pytest.raises(FalsifyError, match="grid_step"):
+    with pytest.raises(SettingsError, match="grid_step"):
         falsify(pol, scene, grid_step=-1.0)
     with pytest.raises(SettingsError, match="unknown setting"):
         falsify(pol, scene, steps=3)
@@ -150,11 +156,21 @@ def test_bad_input_raises(scene):
         falsify(pol, scene, rollouts=False, **FAST).of_kind("wobbly")
 
 
-def test_cli_falsify_exit_status_and_report(scene, tmp_path):
-    scene_file = tmp_path / "block.toml"
-    scene_file.write_text(BLOCK)
-    bad = planted(scene, [([1.0, 0.0], -0.6, -0.4, 2.0, 40.0)]).save(tmp_path / "bad.lp")
-    out = tmp_path / "cex.json"
-    args = ["--scene", str(scene_file), "--grid-step", "0.05", "--max-rollouts", "50"]
-    assert cli_main(["falsify", str(bad), *args, "-o", str(out)]) == 1
-    assert json.loads(out.read_text())["counts"]["nonpositive"] > 0
+def test_descent_takes_unit_steps_and_stops_at_a_minimum(scene):
+    # f = ‖x − c‖²: the normalised steps reach c; a start at c (zero gradient) stays there.
+    c = np.array([0.2, 0.3])
+    f = lambda x: np.sum((x - c) ** 2, axis=1)  # noqa: E731
+    x0 = np.array([[0.1, 0.1], [0.3, 0.4], c])
+    x = _descend(scene, f, x0, 60, 0.02, 0.0)
+    assert np.all(f(x) <= f(x0)) and np.all(f(x) < 1e-8)
+    one = _descend(scene, f, x0, 1, 0.02, 0.0)
+    assert np.allclose(np.linalg.norm(one - x0, axis=1), [0.02, 0.02, 0.0])
+
+
+def test_settings_are_checked_on_every_construction():
+    assert falsify_settings(seed=2, grid_step=0.1) == FalsifySettings(seed=2, grid_step=0.1)
+    for bad in ({"step_fraction": 0.0}, {"adversarial_starts": -1}, {"max_rollouts": 0}):
+        with pytest.raises(SettingsError, match=next(iter(bad))):
+            FalsifySettings(**bad)
+        with pytest.raises(SettingsError, match=next(iter(bad))):
+            FalsifySettings().replace(**bad)

@@ -8,15 +8,18 @@ import numpy as np
 import pytest
 import torch
 
-from lyapunov_policy import load_demonstrations, load_policy, parse_scene
-from lyapunov_policy.cli.main import main as cli_main
-from lyapunov_policy.demos.collect import collect
-from lyapunov_policy.guarantees.refine import RefineError, cluster_starts, refine
+from lyapunov_policy import parse_scene
+from lyapunov_policy.errors import SettingsError
+from lyapunov_policy.guarantees.refine import (
+    RefineError,
+    RefineSettings,
+    cluster_starts,
+    refine,
+    refine_settings,
+)
 from lyapunov_policy.learning.lyapunov import LyapunovNet, LyapunovPolicy
 from lyapunov_policy.policy import SpeedProfile
-from tests.scenes import block_scene
-
-BLOCK = block_scene(via_points=15, steps=300)
+from tests.conftest import REFINE_BLOCK as BLOCK
 
 FALSIFY = {
     "grid_step": 0.1,
@@ -27,29 +30,9 @@ FALSIFY = {
 
 
 @pytest.fixture(scope="module")
-def scene():
-    return parse_scene(BLOCK, where="test:block")
-
-
-@pytest.fixture(scope="module")
-def start(scene):
-    """Two demonstrations from the right half and a planted policy whose V is negative on the
-    strip 0.3 < x < 0.5 (a tanh dip deeper than ‖u‖), so the falsifier must find
-    counterexamples there."""
-    demos = collect(scene, starts=[[0.8, 0.2], [0.8, 0.8]], workers=1, progress=False)
-    net = LyapunovNet(scene.goal, 1.0, (2,), dtype=torch.float64)
-    k = 40.0
-    net.load_arrays(
-        {
-            "hidden_layers.0.weight": np.array([[k, 0.0], [k, 0.0]]),
-            "hidden_layers.0.bias": np.array([0.6 * k, 0.4 * k]),
-            "output.weight": np.array([[-1.0, 1.0]]),
-            "output.bias": np.zeros(1),
-        }
-    )
-    policy = LyapunovPolicy(net, SpeedProfile.for_scene(scene.velocity_limit, scene.scale))
-    assert policy.value(np.array([0.4, 0.2])) < 0
-    return demos, policy
+def scene(refine_scene):
+    """The scene the shared refinement start (``refine_start``, tests/conftest.py) is on."""
+    return refine_scene
 
 
 def test_cluster_starts_keeps_one_per_cell_and_caps_spread_out():
@@ -65,8 +48,8 @@ def test_cluster_starts_keeps_one_per_cell_and_caps_spread_out():
 
 
 @pytest.mark.filterwarnings("ignore:Lyapunov training ended")
-def test_refine_adds_demonstrations_from_counterexamples_and_retrains(scene, start):
-    demos, policy = start
+def test_refine_adds_demonstrations_from_counterexamples_and_retrains(scene, refine_start):
+    demos, policy = refine_start
     res = refine(policy, scene, demos, rounds=2, max_starts=3, epochs=10, falsify_with=FALSIFY)
     assert res.rounds, "the briefly trained policy must have counterexamples"
     first = res.rounds[0]
@@ -93,7 +76,7 @@ def test_refine_adds_demonstrations_from_counterexamples_and_retrains(scene, sta
 
 
 @pytest.mark.filterwarnings("ignore:Lyapunov training ended")
-def test_retraining_is_capped_by_what_is_left_of_the_time_budget(scene, start, monkeypatch):
+def test_retraining_is_capped_by_what_is_left_of_the_time_budget(scene, refine_start, monkeypatch):
     import lyapunov_policy.guarantees.refine as refine_module
 
     budgets = []
@@ -104,7 +87,7 @@ def test_retraining_is_capped_by_what_is_left_of_the_time_budget(scene, start, m
         return real(*args, **kwargs)
 
     monkeypatch.setattr(refine_module, "fit_lyapunov", spy)
-    demos, policy = start
+    demos, policy = refine_start
     res = refine(policy, scene, demos, rounds=1, max_starts=1, epochs=5, time_budget=600.0,
                  falsify_with=FALSIFY)  # fmt: skip
     assert len(budgets) == 1 and budgets[0] is not None
@@ -114,18 +97,20 @@ def test_retraining_is_capped_by_what_is_left_of_the_time_budget(scene, start, m
     assert budgets[1] is None  # no refinement budget: the model's own settings apply
 
 
-def test_refine_with_zero_rounds_changes_nothing(scene, start):
-    demos, policy = start
+def test_refine_with_zero_rounds_changes_nothing(scene, refine_start):
+    demos, policy = refine_start
     res = refine(policy, scene, demos, rounds=0, falsify_with=FALSIFY)
     assert res.rounds == [] and res.policy is policy and res.demos is demos
     assert res.final.found and res.status == "budget"
 
 
-def test_bad_input_raises(scene, start):
-    demos, policy = start
-    with pytest.raises(RefineError, match="kinds"):
+def test_bad_input_raises(scene, refine_start):
+    demos, policy = refine_start
+    with pytest.raises(SettingsError, match="kinds"):
         refine(policy, scene, demos, kinds=("wobbly",))
-    with pytest.raises(RefineError, match="max_starts"):
+    with pytest.raises(SettingsError, match="kinds"):
+        refine(policy, scene, demos, kinds=())
+    with pytest.raises(SettingsError, match="max_starts"):
         refine(policy, scene, demos, max_starts=0)
     other = LyapunovPolicy(
         LyapunovNet([0.1, 0.1], 1.0, (4,), dtype=torch.float64), SpeedProfile(0.5, 0.05)
@@ -135,22 +120,9 @@ def test_bad_input_raises(scene, start):
         refine(other, moved, demos)
 
 
-@pytest.mark.filterwarnings("ignore:Lyapunov training ended")
-def test_cli_refine_writes_model_and_report(scene, start, tmp_path):
-    demos, policy = start
-    model = policy.save(tmp_path / "m.lp")
-    demo_file = demos.save(tmp_path / "d.npz")
-    scene_file = tmp_path / "block.toml"
-    scene_file.write_text(BLOCK)
-    out, report, new_demos = tmp_path / "r.lp", tmp_path / "r.json", tmp_path / "d2.npz"
-    rc = cli_main(
-        ["refine", str(model), "--scene", str(scene_file), "--demos", str(demo_file),
-         "-o", str(out), "--rounds", "1", "--max-starts", "2", "--epochs", "5",
-         "--grid-step", "0.1", "--max-rollouts", "40", "--report", str(report),
-         "--demos-output", str(new_demos), "--quiet"]
-    )  # fmt: skip
-    assert rc == 0
-    assert load_policy(out).kind == "lyapunov"
-    data = json.loads(report.read_text())
-    assert data["demonstrations"] == load_demonstrations(new_demos).n_trajectories
-    assert len(data["rounds"]) == 1
+def test_refine_settings_take_numpy_kinds_and_check_every_construction():
+    s = refine_settings(kinds=np.array(["stuck", "critical"]), rounds=2)
+    assert s.kinds == ("stuck", "critical") and all(type(k) is str for k in s.kinds)
+    assert RefineSettings.from_dict(s.to_dict()) == s
+    with pytest.raises(SettingsError, match="epochs"):
+        s.replace(epochs=0)

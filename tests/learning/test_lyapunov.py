@@ -1,14 +1,18 @@
-"""Tests of the Lyapunov network, its NumPy kernels, training (eq. 13), model files and the CLI.
+"""Tests of the Lyapunov network, its NumPy kernels, training (eq. 13) and model files (the CLI's
+train is tested in tests/test_cli.py).
 
-Demonstrations are synthesised: constant-speed gradient-descent paths of a Rosenbrock-like
-function V*(x, y) = (1 − x)² + 10 (y − x²)² with the goal at its minimum (1, 1). Paths from above
-the curved valley first drop into it, *away* from the goal, so no quadratic V explains them,
-while a gradient policy can (they are gradient flow lines).
+Demonstrations (the ``demos`` fixture and ``rosenbrock_demos`` in tests/conftest.py) are
+synthesised: constant-speed gradient-descent paths of a Rosenbrock-like function
+V*(x, y) = (1 − x)² + 10 (y − x²)² with the goal at its minimum (1, 1). Paths from above the
+curved valley first drop into it, *away* from the goal, so no quadratic V explains them, while a
+gradient policy can (they are gradient flow lines).
 """
 
 from __future__ import annotations
 
-import warnings
+import hashlib
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +26,6 @@ from lyapunov_policy import (
     TrainingError,
     load_policy,
 )
-from lyapunov_policy.cli.main import main as cli_main
 from lyapunov_policy.errors import SettingsError
 from lyapunov_policy.learning.lyapunov import (
     LyapunovNet,
@@ -34,59 +37,23 @@ from lyapunov_policy.learning.lyapunov import (
     fit_lyapunov,
     guide_box,
     guide_field,
+    lyapunov_settings,
     workspace_points,
 )
 from lyapunov_policy.learning.train import train
 from lyapunov_policy.policy import SpeedProfile
+from lyapunov_policy.settings import settings_dict, settings_from_dict
+from tests.conftest import ROSENBROCK_GOAL as GOAL
+from tests.conftest import rosenbrock_demos
 
 # Short runs end with violations on purpose; the loud report is tested on its own below.
 pytestmark = pytest.mark.filterwarnings("ignore:Lyapunov training ended:RuntimeWarning")
 
-GOAL = np.array([1.0, 1.0])
-STARTS = np.array(
-    [[0.0, 1.0], [0.3, 1.3], [-0.3, 1.2], [0.6, 1.5], [-1.2, 1.8], [1.5, 2.4], [-0.8, -0.3]]
-)
 # Fast, small training runs: one thread (the test machine is shared), a small φ.
 FAST = {"hidden": (32, 32), "threads": 1, "progress": False}
 # float64 finite differences: central, step h → truncation ~h², rounding ~1e-16/h.
 FD_STEP = 1e-6
 FD_TOL = 1e-7
-
-
-def _rosen_grad(p: np.ndarray) -> np.ndarray:
-    x, y = p[..., 0], p[..., 1]
-    return np.stack([-2 * (1 - x) - 40 * x * (y - x * x), 20 * (y - x * x)], -1)
-
-
-def rosenbrock_demos(unit: float = 1.0, step: float = 0.05, speed: float = 0.5) -> Demonstrations:
-    """Constant-speed descent paths from STARTS (all integrated at once), ending at the goal."""
-    dt = step / speed
-    p = STARTS.copy()
-    paths = [[q.copy()] for q in p]
-    done = np.zeros(len(p), dtype=bool)
-    h, acc = 2e-3, 0.0
-    for _ in range(20000):
-        done |= np.linalg.norm(p - GOAL, axis=1) < step
-        if done.all():
-            break
-        g = _rosen_grad(p)
-        p = np.where(done[:, None], p, p - h * g / np.linalg.norm(g, axis=1, keepdims=True))
-        acc += h
-        if acc >= step - 1e-12:
-            acc = 0.0
-            for k in np.flatnonzero(~done):
-                paths[k].append(p[k].copy())
-    trajs = []
-    for path in paths:
-        pos = np.vstack([*path, GOAL]) * unit
-        vel = np.vstack([np.diff(pos, axis=0) / dt, np.zeros((1, 2))])
-        trajs.append((pos, vel))
-    return Demonstrations.from_trajectories(trajs, GOAL * unit, dt)
-
-
-@pytest.fixture(scope="module")
-def demos() -> Demonstrations:
-    return rosenbrock_demos()
 
 
 @pytest.fixture(scope="module")
@@ -296,7 +263,7 @@ def test_train_dispatcher_and_settings(demos) -> None:
     assert res.policy.settings.epochs == 2 and res.policy.settings.hidden == (32, 32)
     with pytest.raises(SettingsError, match="unknown setting"):
         fit_lyapunov(demos, epochs=2, learning_rate=1.0, **FAST)
-    with pytest.raises(TrainingError, match="epsilon"):
+    with pytest.raises(SettingsError, match="epsilon"):
         fit_lyapunov(demos, epsilon=1.5, **FAST)
 
 
@@ -449,51 +416,6 @@ def test_resume_mismatches_raise(trained, demos) -> None:
         fit_lyapunov(demos, resume_from=trained.policy, **{**FAST, "hidden": (8,)})
 
 
-# -- CLI ------------------------------------------------------------------------------------------
-
-
-def test_cli_train_writes_a_loadable_model(demos, tmp_path: Path, capsys) -> None:
-    data = demos.save(tmp_path / "demos.npz")
-    out = tmp_path / "model.lp"
-    argv = ["train", str(data), "-o", str(out), "--epochs", "40", "--threads", "1", "--quiet"]
-    code = cli_main(argv)
-    printed = capsys.readouterr().out
-    policy = load_policy(out)
-    assert policy.kind == "lyapunov" and "status" in printed and "violations" in printed
-    assert code == (1 if policy.info["status"] == "violated" else 0)
-    assert np.all(np.isfinite(policy(demos.positions)))
-    # Resume from the file.
-    assert cli_main([*argv, "--resume", str(out)]) in (0, 1)
-    assert load_policy(out).info["epochs"] == 80
-    # Options that belong to the other method are refused (exit 2, no model written).
-    bad = tmp_path / "bad.lp"
-    assert cli_main(["train", str(data), "-o", str(bad), "--method", "seds", "--epochs", "3"]) == 2
-    assert cli_main(["train", str(data), "-o", str(bad), "--components", "3"]) == 2
-    assert not bad.exists()
-    # --method seds goes through training.train(method="seds").
-    seds_out = tmp_path / "seds.lp"
-    argv_seds = ["train", str(data), "-o", str(seds_out), "--method", "seds", "--components", "2"]
-    assert cli_main([*argv_seds, "--quiet"]) == 0
-    assert load_policy(seds_out).kind == "seds"
-
-
-def test_cli_train_exits_1_when_violated(tmp_path: Path, capsys) -> None:
-    pos = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.1], [0.0, 0.0], [2.0, 0.0]])
-    loop = Demonstrations.from_trajectories(
-        [(pos, np.vstack([np.diff(pos, axis=0), [[0.0, 0.0]]]))], [2.0, 0.0], 1.0
-    )
-    data = loop.save(tmp_path / "loop.npz")
-    out = tmp_path / "loop.lp"
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        code = cli_main(
-            ["train", str(data), "-o", str(out), "--epochs", "3", "--threads", "1", "--quiet"]
-        )
-    assert code == 1
-    assert "not a valid Lyapunov policy" in capsys.readouterr().err
-    assert load_policy(out).info["status"] == "violated"
-
-
 # ---------------------------------------------------------------------------------------------
 # The optional workspace (radial) condition
 # ---------------------------------------------------------------------------------------------
@@ -559,12 +481,12 @@ def test_workspace_condition_removes_critical_points() -> None:
 
 def test_workspace_points_are_fixed_and_inside_the_box() -> None:
     d = arc_demos()
-    s = LyapunovSettings(workspace_points=64, workspace_box=((-2.0, -1.0), (1.0, 3.0)))
+    s = lyapunov_settings(workspace_points=64, workspace_box=((-2.0, -1.0), (1.0, 3.0)))
     a, b = workspace_points(d, s), workspace_points(d, s)
     assert np.array_equal(a, b) and a.shape == (64, 2)
     assert np.all(a >= [-2.0, -1.0]) and np.all(a <= [1.0, 3.0])
     lo, hi = _box(d, 0.25)
-    c = workspace_points(d, LyapunovSettings(workspace_points=64, workspace_pad=0.25))
+    c = workspace_points(d, lyapunov_settings(workspace_points=64, workspace_pad=0.25))
     assert np.all(c >= lo - 1e-12) and np.all(c <= hi + 1e-12)
     assert c[:, 0].max() > d.positions[:, 0].max()  # the pad reaches outside the data
     assert workspace_points(d, LyapunovSettings()).shape == (0, 2)
@@ -592,12 +514,13 @@ def test_workspace_state_round_trips_and_bad_settings_raise(tmp_path: Path) -> N
     assert isinstance(loaded, LyapunovPolicy) and loaded.training_state is not None
     np.testing.assert_array_equal(loaded.training_state.lambda_workspace, ts.lambda_workspace)
     assert count_violations(loaded, d) == res.violations
-    with pytest.raises(TrainingError, match="workspace_points"):
+    with pytest.raises(SettingsError, match="workspace_points"):
         fit_lyapunov(d, workspace_points=-1, **FAST)
-    with pytest.raises(TrainingError, match="lower < upper"):
+    with pytest.raises(SettingsError, match="lower < upper"):
         fit_lyapunov(d, workspace_points=8, workspace_box=((0.0, 0.0), (1.0, -1.0)), **FAST)
-    with pytest.raises(TrainingError, match="corners"):
+    with pytest.raises(SettingsError, match="corners"):
         fit_lyapunov(d, workspace_points=8, workspace_box=1.0, **FAST)
+    # a box of another dimension than the data is bad input, not a bad setting
     with pytest.raises(TrainingError, match="3-D corners"):
         fit_lyapunov(d, workspace_points=8, workspace_box=((0, 0, 0), (1, 1, 1)), **FAST)
 
@@ -616,7 +539,7 @@ def line_demo() -> Demonstrations:
 
 def test_guide_field_aims_ahead_along_the_nearest_demonstration() -> None:
     d = line_demo()  # scale s = 1 (the extent), lookahead 0.2: two points ahead
-    s = LyapunovSettings(guide_lookahead=0.2)
+    s = lyapunov_settings(guide_lookahead=0.2)
     x = np.array([[0.52, 0.1], [0.7, -0.3], [0.03, 0.02], [2.0, 0.0], [-0.5, 0.0]])
     g = guide_field(d, x, s)
     # nearest points 0.5, 0.7, 0 (the goal, its own target), 1, 0: targets 0.3, 0.5, 0, 0.8, 0
@@ -669,12 +592,12 @@ def test_guide_off_by_default_is_bit_identical(demos) -> None:
 
 def test_guide_box_and_bad_guide_settings() -> None:
     d = arc_demos()
-    lo, hi = guide_box(d, LyapunovSettings(guide_pad=0.5))
+    lo, hi = guide_box(d, lyapunov_settings(guide_pad=0.5))
     elo, ehi = _box(d, 0.5)
     np.testing.assert_allclose(lo, elo)  # the demonstrations end at the goal: it is inside
     np.testing.assert_allclose(hi, ehi)
     box = ((-3.0, -2.0), (1.0, 2.0))
-    lo, hi = guide_box(d, LyapunovSettings(guide_box=box))
+    lo, hi = guide_box(d, lyapunov_settings(guide_box=box))
     assert lo.tolist() == [-3.0, -2.0] and hi.tolist() == [1.0, 2.0]
     for bad, match in (
         ({"guide_points": -1}, "guide_points"),
@@ -684,10 +607,12 @@ def test_guide_box_and_bad_guide_settings() -> None:
         ({"goal_radius": -0.1}, "goal_radius"),
         ({"guide_points": 8, "guide_box": ((0.0, 0.0), (1.0, -1.0))}, "lower < upper"),
         ({"guide_points": 8, "guide_box": 2.0}, "guide_box must be"),
-        ({"guide_points": 8, "guide_box": ((0, 0, 0), (1, 1, 1))}, "3-D corners"),
     ):
-        with pytest.raises(TrainingError, match=match):
+        with pytest.raises(SettingsError, match=match):
             fit_lyapunov(d, epochs=1, **bad, **FAST)
+    # a box of another dimension than the data is bad input, not a bad setting
+    with pytest.raises(TrainingError, match="3-D corners"):
+        fit_lyapunov(d, epochs=1, guide_points=8, guide_box=((0, 0, 0), (1, 1, 1)), **FAST)
 
 
 def overshoot_demo() -> Demonstrations:
@@ -711,3 +636,87 @@ def test_goal_radius_exempts_the_overshoot_at_the_goal() -> None:
     assert res.violations["pairs"] == plain.violations["pairs"] == 53
     # count_violations takes the radius from the policy's settings
     assert count_violations(res.policy, d) == res.violations
+
+
+# ---------------------------------------------------------------------------------------------
+# One home per concept: the grouped settings, the twins of V, torch-free loading
+# ---------------------------------------------------------------------------------------------
+
+#: The flat settings layout of model files written before the settings were grouped.
+FLAT_NAMES = {
+    "hidden", "epochs", "time_budget", "lr", "batch_size", "epsilon", "positivity_margin",
+    "decrease_margin", "mu_init", "mu_growth", "mu_max", "violation_shrink", "patience", "tol",
+    "end_tolerance", "max_speed", "taper_radius", "dtype", "threads", "workspace_points",
+    "workspace_box", "workspace_pad", "workspace_delta", "goal_radius", "guide_points",
+    "guide_box", "guide_pad", "guide_lookahead", "guide_delta", "guide_weight", "guide_hard",
+    "guide_positivity",
+}  # fmt: skip
+
+
+def test_grouped_settings_keep_every_flat_name() -> None:
+    assert set(LyapunovSettings.ALIASES) == FLAT_NAMES
+    s = lyapunov_settings(guide_points=256, epochs=5, hidden=[8, 8], workspace_box=[[0, 0], [1, 2]])
+    assert s.guide.points == 256 and s.guide_points == 256 and s.optimiser.epochs == 5
+    assert s.network.hidden == (8, 8) and s.workspace.box == ((0.0, 0.0), (1.0, 2.0))
+    flat = settings_dict(s)
+    assert set(flat) == FLAT_NAMES  # files keep the flat layout
+    assert flat["workspace_box"] == [[0.0, 0.0], [1.0, 2.0]]
+    assert settings_from_dict(LyapunovSettings, flat) == s  # and read it back
+    assert s.replace(guide_weight=1.0).guide.weight == 1.0 and s.replace().guide.points == 256
+    with pytest.raises(SettingsError, match="dtype"):
+        lyapunov_settings(dtype="float16")
+    with pytest.raises(SettingsError, match="decrease_margin"):
+        lyapunov_settings(epsilon=0.5, decrease_margin=0.6)
+
+
+def test_torch_value_twins_agree() -> None:
+    # V without the gradient pass (the multiplier update) equals V of the gradient pass.
+    net = random_net((16, 16, 16))
+    u = torch.tensor(np.random.default_rng(5).normal(size=(33, 2)))
+    u[3] = 0.0  # the goal
+    v_grad, _ = net.value_and_gradient_normalised(u)
+    assert torch.equal(net.value_normalised(u), v_grad) and v_grad[3].item() == 0.0
+    x = net.goal + net.scale * u
+    assert torch.equal(net(x), net.value_normalised(net.normalise(x)))
+
+
+def test_policy_from_weights_equals_policy_from_net(tmp_path: Path) -> None:
+    net = random_net((16, 16))
+    speed = SpeedProfile(0.5, 0.2)
+    a = LyapunovPolicy(net, speed)
+    b = LyapunovPolicy.from_weights(net.goal.numpy(), net.scale, net.hidden, net.arrays(), speed)
+    x = a.goal + np.random.default_rng(6).uniform(-2, 2, size=(40, 2))
+    assert np.array_equal(a(x), b(x)) and np.array_equal(a.value(x), b.value(x))
+    kernel = NumpyLyapunov.from_layers(net.goal.numpy(), net.scale, net.layers())
+    for k in (kernel, b.kernel):
+        v, g = k.batch(x)
+        v0, g0 = NumpyLyapunov(net).batch(x)
+        assert np.array_equal(v, v0) and g is not None and np.array_equal(g, g0)
+    # the torch network is created on demand, from the same weights
+    assert all(np.array_equal(b.net.arrays()[k], w) for k, w in net.arrays().items())
+    assert not b.net.training and not any(p.requires_grad for p in b.net.parameters())
+    with pytest.raises(ModelFileError, match="shape"):
+        LyapunovPolicy.from_weights(net.goal.numpy(), net.scale, (8, 8), net.arrays(), speed)
+
+
+def test_loading_a_model_does_not_import_torch(trained, tmp_path: Path) -> None:
+    path = trained.policy.save(tmp_path / "model.lp")
+    code = (
+        "import sys, numpy as np\n"
+        "from lyapunov_policy.policy import load_policy\n"
+        f"p = load_policy({str(path)!r})\n"
+        "v = p(np.zeros((3, 2))); p.value(np.ones(2))\n"
+        "assert 'torch' not in sys.modules, 'torch was imported'\n"
+        "print(type(p).__name__)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "LyapunovPolicy"
+
+
+def test_data_fingerprint_is_the_sha256_of_the_old_checkpoints(trained, demos) -> None:
+    h = hashlib.sha256()
+    for a in (demos.positions, demos.velocities, demos.lengths, demos.goal):
+        h.update(np.ascontiguousarray(a).tobytes())
+    ts = trained.policy.training_state
+    assert ts is not None and ts.fingerprint == h.hexdigest()

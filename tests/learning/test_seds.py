@@ -16,6 +16,7 @@ from lyapunov_policy.learning.seds import (
     select_components,
     stability_eigenvalues,
 )
+from lyapunov_policy.learning.seds.policy import gmm_factors, gmm_responsibilities
 from lyapunov_policy.learning.train import train
 from lyapunov_policy.policy import SpeedProfile, load_policy
 from lyapunov_policy.scene.scene import load_scene
@@ -339,9 +340,9 @@ def test_bad_settings_raise():
     demos = linear_demos(n=2)
     with pytest.raises(SettingsError, match="unknown setting"):
         fit_seds(demos, components=1, progress=False, learning_rate=1.0)
-    with pytest.raises(TrainingError, match="restarts"):
+    with pytest.raises(SettingsError, match="restarts"):
         fit_seds(demos, components=1, progress=False, restarts=0)
-    with pytest.raises(TrainingError, match="covariance_floor"):
+    with pytest.raises(SettingsError, match="covariance_floor"):
         fit_seds(demos, components=1, progress=False, covariance_floor=0.0)
 
 
@@ -368,3 +369,20 @@ def test_singular_covariances_are_floored():
     x = GOAL + np.random.default_rng(0).normal(size=(100, 2))
     assert np.all(np.isfinite(pol(x)))
     assert np.all(np.sum((x - GOAL) * pol.dynamics(x), axis=1) < 0)
+
+
+def test_one_responsibilities_kernel_batch_equals_loop():
+    # The policy and the initialisation share gmm_responsibilities; a batch equals its rows.
+    rng = np.random.default_rng(7)
+    a = rng.normal(size=(3, 2, 2))
+    covs = a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(2)
+    means = GOAL + rng.normal(size=(3, 2))
+    priors = np.array([0.5, 0.3, 0.2])
+    pol = SEDSPolicy(GOAL, priors, means, covs, np.stack([-np.eye(2)] * 3), SpeedProfile(1.0, 0.1))
+    x = GOAL + rng.normal(size=(10, 2))
+    h = pol.responsibilities(x)
+    chol_inv, log_weight = gmm_factors(priors, covs)
+    np.testing.assert_array_equal(h, gmm_responsibilities(x, means, chol_inv, log_weight))
+    for i in range(len(x)):
+        np.testing.assert_allclose(pol.responsibilities(x[i]), h[i : i + 1], rtol=1e-14, atol=0)
+    np.testing.assert_allclose(h.sum(axis=1), 1.0, rtol=1e-14)

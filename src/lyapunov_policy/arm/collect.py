@@ -20,23 +20,19 @@ from lyapunov_policy.arm.trajopt import (
     arm_demonstrations,
     reachable_starts,
 )
+from lyapunov_policy.demos.collect import select_starts
 from lyapunov_policy.demos.dataset import Demonstrations
 from lyapunov_policy.errors import SceneError
-from lyapunov_policy.scene.scene import Scene
+from lyapunov_policy.parallel import default_chunk_size, run_parallel
+from lyapunov_policy.scene.scene import Scene, parse_scene
 from lyapunov_policy.settings import build_settings
 
-_WORKER: dict[str, ArmPlanner] = {}
 
-
-def _init_arm_worker(
+def _worker_planner(
     source: str, where: str, robot: RobotModel, settings: ArmTrajOptSettings
-) -> None:
-    import signal
-
-    from lyapunov_policy.scene.scene import parse_scene
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    _WORKER["planner"] = ArmPlanner(parse_scene(source, where), robot, settings)
+) -> ArmPlanner:
+    """The planner of a worker process (the runner's ``init``), rebuilt from the scene TOML."""
+    return ArmPlanner(parse_scene(source, where), robot, settings)
 
 
 def _plan_one(planner: ArmPlanner, start: FloatArray) -> ArmTrajOptResult:
@@ -60,11 +56,6 @@ def _plan_one(planner: ArmPlanner, start: FloatArray) -> ArmTrajOptResult:
             0.0,
             0.0,
         )
-
-
-def _plan_chunk(starts: FloatArray) -> list[ArmTrajOptResult]:
-    planner = _WORKER["planner"]
-    return [_plan_one(planner, x) for x in starts]
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,30 +83,24 @@ def collect_arm(
     **overrides: Any,
 ) -> ArmCollection:
     """Joint-space demonstrations from ``starts`` (K, 3) (default: :func:`reachable_starts`),
-    thinned to ``limit`` evenly spread ones, on ``workers`` processes (``spawn`` pool, one
-    :class:`ArmPlanner` per process, rebuilt from the scene TOML)."""
-    from concurrent.futures import ProcessPoolExecutor
-
-    from lyapunov_policy.demos.collect import select_starts
-
+    thinned to ``limit`` evenly spread ones, on ``workers`` processes
+    (:func:`~lyapunov_policy.parallel.run_parallel`: a ``spawn`` pool, one :class:`ArmPlanner`
+    per process, rebuilt from the scene TOML); results in the order of the starts."""
     s = build_settings(ArmTrajOptSettings, settings, **overrides)
     t0 = time.perf_counter()
     x = reachable_starts(scene, robot)[0] if starts is None else starts
     x = select_starts(scene, x, limit)
-    if workers <= 1:
-        planner = ArmPlanner(scene, robot, s)
-        results = [_plan_one(planner, xi) for xi in x]
-    else:
-        import multiprocessing
-
-        if not scene.source:
-            raise SceneError(f"scene {scene.name!r} has no TOML source for the workers")
-        size = max(1, min(8, len(x) // (8 * workers) or 1))
-        chunks = [x[i : i + size] for i in range(0, len(x), size)]
-        ctx = multiprocessing.get_context("spawn")
-        args = (scene.source, scene.path or scene.name, robot, s)
-        with ProcessPoolExecutor(workers, ctx, _init_arm_worker, args) as pool:
-            results = [r for chunk in pool.map(_plan_chunk, chunks) for r in chunk]
+    if workers > 1 and not scene.source:
+        raise SceneError(f"scene {scene.name!r} has no TOML source for the workers")
+    results = run_parallel(
+        _worker_planner,
+        (scene.source, scene.path or scene.name, robot, s),
+        _plan_one,
+        list(x),  # (3,) rows
+        workers=workers,
+        chunk_size=default_chunk_size(len(x), workers, max_size=8),
+        state=ArmPlanner(scene, robot, s) if workers <= 1 else None,
+    )
     good = [r for r in results if r.success]
     if good:
         demos, joints = arm_demonstrations(results, scene, robot)

@@ -7,7 +7,8 @@ Layout of the file (every array validated on load):
   velocities; its last row (at the goal) carries the velocity 0.
 * ``lengths`` (K,) ints summing to M; ``goal`` (d,); ``dt`` scalar (s).
 * ``scene``: the scene TOML text the demonstrations were made for ("" when none, e.g. LASA).
-* ``metadata``: JSON text (solver settings, failed starts, library version, ...).
+* ``metadata``: JSON text (solver settings, failed starts, library version, ...), written
+  through :func:`~lyapunov_policy.files.jsonable` (strict JSON: NaN and ±inf become null).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from lyapunov_policy.errors import DatasetError
-from lyapunov_policy.files import atomic_path
+from lyapunov_policy.files import atomic_path, jsonable
 
 FloatArray = NDArray[np.float64]
 
@@ -218,18 +219,10 @@ class Demonstrations:
                 goal=self.goal,
                 dt=np.float64(self.dt),
                 scene=np.str_(self.scene),
-                metadata=np.str_(json.dumps(self.metadata, default=_json_default)),
+                metadata=np.str_(json.dumps(jsonable(self.metadata))),
             )
             np.savez_compressed(tmp, **arrays)
         return Path(path)
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 def load_demonstrations(path: str | os.PathLike[str]) -> Demonstrations:

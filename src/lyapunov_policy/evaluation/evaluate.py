@@ -33,7 +33,7 @@ from lyapunov_policy.evaluation import metrics
 from lyapunov_policy.evaluation.rollout import Rollouts, rollout
 from lyapunov_policy.policy import Policy
 from lyapunov_policy.scene.scene import Scene
-from lyapunov_policy.settings import build_settings
+from lyapunov_policy.settings import Settings, build_settings
 
 FloatArray = NDArray[np.float64]
 
@@ -42,8 +42,9 @@ MAX_LISTED = 20
 
 
 @dataclass(frozen=True)
-class EvaluateSettings:
-    """Settings of :func:`evaluate` (keyword overrides; unknown keys raise)."""
+class EvaluateSettings(Settings):
+    """Settings of :func:`evaluate` (keyword overrides; bad or unknown keys raise
+    :class:`~lyapunov_policy.errors.SettingsError`)."""
 
     epsilon: float | None = None  # ε of the decrease check; None: the policy's training ε, else 0
     dense_step: float | None = None  # m, dense start grid; None: the scene's dense grid
@@ -52,6 +53,12 @@ class EvaluateSettings:
     steps: int | None = None  # rollout steps; None: scene.evaluation.steps
     tolerance: float | None = None  # m, goal tolerance; None: scene.evaluation.tolerance
     seed: int = 0  # for the dense-grid subsample
+
+    def validate(self) -> None:
+        # 0 stays accepted for the grid and rollout fields: it means "the default" (``s.dt or ...``)
+        names = ("epsilon", "dense_step", "dt", "steps", "tolerance")
+        self.positive(*names, allow_none=True, allow_zero=True)
+        self.positive("max_grid_starts", allow_none=True)
 
 
 @dataclass

@@ -10,7 +10,6 @@ velocities and Lyapunov values along the way. :class:`Rollouts` saves to ``.npz`
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from collections.abc import Callable
@@ -29,7 +28,6 @@ from lyapunov_policy.errors import DatasetError
 from lyapunov_policy.files import atomic_path
 from lyapunov_policy.policy import Policy
 from lyapunov_policy.scene.scene import Scene
-from lyapunov_policy.settings import settings_dict
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -193,8 +191,33 @@ def rollout(
     scene shares its distance query with the bookkeeping. With ``record=False`` only the
     per-run summaries are kept (memory O(B) instead of O(B·T)). With ``track_value=False`` V
     is not evaluated (``values`` is None, ``max_value_increase`` NaN): a policy whose V costs
-    a second network pass then runs up to twice as fast.
+    a second network pass then runs up to twice as fast. Bad arguments raise ``ValueError``.
     """
+    x, dt, steps, tol = _checked(policy, scene, starts, dt, steps, tolerance)
+    t0 = time.perf_counter()
+    run = _Run(policy, scene, x, dt, steps, tol, record, track_value)
+    evaluate = _evaluator(policy, scene, track_value)
+    active = np.flatnonzero(run.reached_step < 0)
+    k = 0
+    for k in range(steps):
+        if active.size == 0:
+            break
+        active = run.step(k, active, evaluate)
+    else:
+        k = steps
+    run.finish(k)
+    return run.result(starts, policy, scene, time.perf_counter() - t0)
+
+
+def _checked(
+    policy: Policy,
+    scene: Scene,
+    starts: ArrayLike,
+    dt: float | None,
+    steps: int | None,
+    tolerance: float | None,
+) -> tuple[FloatArray, float, int, float]:
+    """The starts (B, d) as a fresh float64 array and dt, steps, tolerance with their defaults."""
     ev = scene.evaluation
     dt = float(ev.dt if dt is None else dt)
     steps = int(ev.steps if steps is None else steps)
@@ -215,222 +238,125 @@ def rollout(
         raise ValueError(f"rollout: starts must have shape (B, {scene.dimension}), got {x.shape}")
     if not np.all(np.isfinite(x)):
         raise ValueError("rollout: starts contain NaN or infinite values")
-    t0 = time.perf_counter()
-    b, d = x.shape
-    goal = np.asarray(policy.goal, dtype=np.float64)
-    distances = clearance_kernel(scene)
-    vlim = np.asarray(scene.velocity_limit) * (1.0 + _VELOCITY_SLACK)
-    lower, upper = scene.lower - 1e-9, scene.upper + 1e-9
-
-    n_obs = len(scene.obstacles)
-    min_sd = np.full((b, n_obs), np.inf)
-    reached_step = np.full(b, -1, dtype=np.int64)
-    reached_step[np.linalg.norm(x - goal, axis=1) <= tol] = 0
-    pos_viol = ~np.all((x >= lower) & (x <= upper), axis=1)
-    vel_viol = np.zeros(b, dtype=bool)
-    diverged = np.zeros(b, dtype=bool)
-    final_speed = np.zeros(b)
-    value = np.full(b, np.nan)  # (B,) V at the last evaluated position of each run
-    last_eval = np.full(b, -1, dtype=np.int64)  # (B,) the step k of that position
-    max_rise = np.full(b, -np.inf)
-    traj = vel = vals = None
-    if record:
-        traj = np.empty((steps + 1, b, d))
-        vel = np.zeros((steps, b, d))
-        vals = np.empty((steps + 1, b)) if track_value else None
-        traj[0] = x
-    evaluate = _evaluator(policy, scene, track_value)
-
-    active = np.flatnonzero(reached_step < 0)
-    k = 0
-    for k in range(steps):
-        if active.size == 0:
-            break
-        xa = x[active]
-        va, value_a, sd = evaluate(xa)  # at x_k: velocity, V, distances, in one pass
-        if n_obs:
-            min_sd[active] = np.minimum(min_sd[active], sd)
-        max_rise[active] = np.fmax(max_rise[active], value_a - value[active])  # NaN: 1st step
-        value[active] = value_a
-        last_eval[active] = k
-        if vals is not None:
-            vals[k, active] = value_a
-        bad = ~np.all(np.isfinite(va), axis=1)
-        if bad.any():
-            diverged[active[bad]] = True
-            va = np.where(bad[:, None], 0.0, va)
-        final_speed[active] = np.linalg.norm(va, axis=1)
-        vel_viol[active] |= np.any(np.abs(va) > vlim, axis=1)
-        xa = xa + dt * va
-        x[active] = xa
-        pos_viol[active] |= ~np.all((xa >= lower) & (xa <= upper), axis=1)
-        hit = np.linalg.norm(xa - goal, axis=1) <= tol
-        reached_step[active[hit]] = k + 1
-        final_speed[active[hit]] = 0.0
-        if traj is not None and vel is not None:
-            traj[k + 1] = x
-            vel[k, active] = va
-        active = active[~(hit | bad)]
-    else:
-        k = steps
-    if traj is not None and k < steps:
-        traj[k + 1 :] = x  # every run has stopped: the rest repeats the final positions
-    # The final position of every run has not been evaluated yet (one batched call for all).
-    if track_value:
-        final_value = np.asarray(policy.batch_value(x), dtype=np.float64)
-        max_rise = np.fmax(max_rise, np.where(last_eval >= 0, final_value - value, -np.inf))
-    else:
-        max_rise[:] = np.nan
-    if vals is not None:
-        later = np.arange(steps + 1)[:, None] > last_eval[None, :]  # (T+1, B)
-        vals[later] = np.broadcast_to(final_value, vals.shape)[later]
-    if n_obs:
-        min_sd = np.minimum(min_sd, distances(x)[0])
-    return Rollouts(
-        starts=np.asarray(starts, dtype=np.float64).reshape(b, d).copy(),
-        final_positions=x,
-        reached_step=reached_step,
-        min_distance=min_sd,
-        max_value_increase=max_rise,
-        final_speed=final_speed,
-        position_violation=pos_viol,
-        velocity_violation=vel_viol,
-        diverged=diverged,
-        dt=dt,
-        steps=steps,
-        tolerance=tol,
-        goal=goal.copy(),
-        obstacle_names=tuple(o.name for o in scene.obstacles),
-        positions=None if traj is None else np.ascontiguousarray(traj.transpose(1, 0, 2)),
-        velocities=None if vel is None else np.ascontiguousarray(vel.transpose(1, 0, 2)),
-        values=None if vals is None else np.ascontiguousarray(vals.T),
-        info={
-            "policy": policy.kind,
-            "scene": scene.name,
-            "wall_time": time.perf_counter() - t0,
-        },
-    )
-
-
-def dense_grid_step(scene: Scene, n_min: int = 10_000) -> float:
-    """The step (m) of a regular grid with at least ``n_min`` free starts in ``scene``.
-
-    Starts from the scene's dense start grid step (``evaluation.dense_grid_step``, else
-    ``grid_step / 3``) and shrinks it by the d-th root of the shortfall (times 0.99) until
-    :meth:`Scene.valid_starts` — grid points inside the limits, at least d_safe from every
-    obstacle and farther than the goal tolerance from the goal — counts at least ``n_min``.
-    Deterministic: the same scene and ``n_min`` give the same step.
-    """
-    if n_min < 1:
-        raise ValueError(f"dense_grid_step: n_min must be >= 1, got {n_min}")
-    ev = scene.evaluation
-    step = float(ev.dense_grid_step or scene.demonstrations.grid_step / 3.0)
-    for _ in range(60):
-        count = len(scene.valid_starts(step))
-        if count >= n_min:
-            return step
-        shrink = (max(count, 1) / n_min) ** (1.0 / scene.dimension)
-        step *= min(shrink, 1.0) * 0.99
-    raise ValueError(
-        f"dense_grid_step: scene {scene.name!r} has fewer than {n_min} free grid points even "
-        f"at step {step:.3g} m (is its free space empty?)"
-    )
-
-
-def dense_free_starts(scene: Scene, n_min: int = 10_000) -> FloatArray:
-    """(N, d) free starts, N ≥ ``n_min``, on the regular grid of :func:`dense_grid_step`."""
-    return scene.valid_starts(dense_grid_step(scene, n_min))
-
-
-@dataclass
-class DenseCheck:
-    """:func:`dense_check`: rollouts with avoidance from a dense grid of free starts."""
-
-    scene: str
-    step: float  # m, grid step of the starts
-    runs: int  # number of starts
-    reached: int  # runs within the goal tolerance by the last step
-    collided: int  # runs whose signed distance to some obstacle went below 0
-    stuck: int  # runs that had not reached the goal after ``steps`` steps
-    left_limits: int  # runs that left the workspace box
-    diverged: int  # runs stopped on a non-finite velocity
-    closest: float  # m, smallest signed distance of any run to any obstacle
-    median_time: float  # s, median time to reach the goal (NaN: none reached)
-    dt: float  # s
-    steps: int  # step budget of each run
-    wall_time: float  # s
-    modulation: dict[str, Any] = field(default_factory=dict)  # settings of the avoidance
-
-    @property
-    def passed(self) -> bool:
-        """Every run reached the goal, none collided, none left the limits."""
-        return self.reached == self.runs and self.collided == 0 and self.left_limits == 0
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "scene": self.scene,
-            "step": self.step,
-            "runs": self.runs,
-            "reached": self.reached,
-            "collided": self.collided,
-            "stuck": self.stuck,
-            "left_limits": self.left_limits,
-            "diverged": self.diverged,
-            "closest": self.closest,
-            "median_time_s": self.median_time,
-            "dt": self.dt,
-            "steps": self.steps,
-            "wall_time_s": self.wall_time,
-            "passed": self.passed,
-            "modulation": self.modulation,
-        }
-
-
-def dense_check(
-    policy: Policy,
-    scene: Scene,
-    n_min: int = 10_000,
-    modulation: dict[str, Any] | None = None,
-    steps: int | None = None,
-) -> DenseCheck:
-    """Roll ``policy`` out with obstacle avoidance from ≥ ``n_min`` dense free starts
-    (:func:`dense_free_starts`) and count reached / collided / stuck / left the limits.
-
-    ``policy`` is wrapped in :class:`~lyapunov_policy.avoidance.modulation.ModulatedPolicy` with the
-    ``modulation`` settings unless it already is one (then ``modulation`` must be empty).
-    ``steps`` defaults to the scene's; dt and the tolerance are the scene's.
-    """
-    if isinstance(policy, ModulatedPolicy):
-        if modulation:
-            raise ValueError("dense_check: the policy is already modulated; pass no modulation")
-        modulated = policy
-    else:
-        modulated = ModulatedPolicy(policy, scene, **dict(modulation or {}))
-    step = dense_grid_step(scene, n_min)
-    starts = scene.valid_starts(step)
-    t0 = time.perf_counter()
-    ro = rollout(modulated, scene, starts, steps=steps, record=False, track_value=False)
-    wall = time.perf_counter() - t0
-    times = ro.reached_time
-    return DenseCheck(
-        scene=scene.name,
-        step=step,
-        runs=len(ro),
-        reached=int(ro.reached.sum()),
-        collided=int(ro.collided().sum()),
-        stuck=int(ro.stuck.sum()),
-        left_limits=int(ro.position_violation.sum()),
-        diverged=int(ro.diverged.sum()),
-        closest=float(ro.closest.min(initial=np.inf)),
-        median_time=float(np.median(times[ro.reached])) if ro.reached.any() else math.nan,
-        dt=ro.dt,
-        steps=ro.steps,
-        wall_time=wall,
-        modulation=settings_dict(modulated.settings),
-    )
+    return x, dt, steps, tol
 
 
 Evaluator = Callable[[FloatArray], tuple[FloatArray, FloatArray, FloatArray]]
+
+
+class _Run:
+    """The state of one :func:`rollout`: positions and the per-run bookkeeping, updated in
+    place by :meth:`step` for the runs still moving (``active``, indices into B)."""
+
+    def __init__(
+        self,
+        policy: Policy,
+        scene: Scene,
+        x: FloatArray,
+        dt: float,
+        steps: int,
+        tol: float,
+        record: bool,
+        track_value: bool,
+    ) -> None:
+        b, d = x.shape
+        self.policy, self.x, self.dt, self.steps, self.tol = policy, x, dt, steps, tol
+        self.track_value = track_value
+        self.goal = np.asarray(policy.goal, dtype=np.float64)
+        self.distances = clearance_kernel(scene)
+        self.n_obs = len(scene.obstacles)
+        self.vlim = np.asarray(scene.velocity_limit) * (1.0 + _VELOCITY_SLACK)
+        self.lower, self.upper = scene.lower - 1e-9, scene.upper + 1e-9
+        self.min_sd = np.full((b, self.n_obs), np.inf)
+        self.reached_step = np.full(b, -1, dtype=np.int64)
+        self.reached_step[np.linalg.norm(x - self.goal, axis=1) <= tol] = 0
+        self.pos_viol = ~np.all((x >= self.lower) & (x <= self.upper), axis=1)
+        self.vel_viol = np.zeros(b, dtype=bool)
+        self.diverged = np.zeros(b, dtype=bool)
+        self.final_speed = np.zeros(b)
+        self.value = np.full(b, np.nan)  # (B,) V at the last evaluated position of each run
+        self.last_eval = np.full(b, -1, dtype=np.int64)  # (B,) the step k of that position
+        self.max_rise = np.full(b, -np.inf)
+        self.traj: FloatArray | None = None  # (T+1, B, d), time first while integrating
+        self.vel: FloatArray | None = None  # (T, B, d)
+        self.vals: FloatArray | None = None  # (T+1, B)
+        if record:
+            self.traj = np.empty((steps + 1, b, d))
+            self.vel = np.zeros((steps, b, d))
+            self.vals = np.empty((steps + 1, b)) if track_value else None
+            self.traj[0] = x
+
+    def step(self, k: int, active: NDArray[np.int64], evaluate: Evaluator) -> NDArray[np.int64]:
+        """One Euler step x_k -> x_{k+1} of the ``active`` runs; returns those still moving."""
+        xa = self.x[active]
+        va, value_a, sd = evaluate(xa)  # at x_k: velocity, V, distances, in one pass
+        if self.n_obs:
+            self.min_sd[active] = np.minimum(self.min_sd[active], sd)
+        # NaN on the first step: fmax keeps the other operand
+        self.max_rise[active] = np.fmax(self.max_rise[active], value_a - self.value[active])
+        self.value[active] = value_a
+        self.last_eval[active] = k
+        if self.vals is not None:
+            self.vals[k, active] = value_a
+        bad = ~np.all(np.isfinite(va), axis=1)
+        if bad.any():
+            self.diverged[active[bad]] = True
+            va = np.where(bad[:, None], 0.0, va)
+        self.final_speed[active] = np.linalg.norm(va, axis=1)
+        self.vel_viol[active] |= np.any(np.abs(va) > self.vlim, axis=1)
+        xa = xa + self.dt * va
+        self.x[active] = xa
+        self.pos_viol[active] |= ~np.all((xa >= self.lower) & (xa <= self.upper), axis=1)
+        hit = np.linalg.norm(xa - self.goal, axis=1) <= self.tol
+        self.reached_step[active[hit]] = k + 1
+        self.final_speed[active[hit]] = 0.0
+        if self.traj is not None and self.vel is not None:
+            self.traj[k + 1] = self.x
+            self.vel[k, active] = va
+        return active[~(hit | bad)]
+
+    def finish(self, k: int) -> None:
+        """After the last step ``k``: fill the trajectories and add the final positions."""
+        x = self.x
+        if self.traj is not None and k < self.steps:
+            self.traj[k + 1 :] = x  # every run has stopped: the rest repeats the final positions
+        # The final position of every run has not been evaluated yet (one batched call for all).
+        if self.track_value:
+            final_value = np.asarray(self.policy.batch_value(x), dtype=np.float64)
+            rise = np.where(self.last_eval >= 0, final_value - self.value, -np.inf)
+            self.max_rise = np.fmax(self.max_rise, rise)
+        else:
+            self.max_rise[:] = np.nan
+        if self.vals is not None:
+            later = np.arange(self.steps + 1)[:, None] > self.last_eval[None, :]  # (T+1, B)
+            self.vals[later] = np.broadcast_to(final_value, self.vals.shape)[later]
+        if self.n_obs:
+            self.min_sd = np.minimum(self.min_sd, self.distances(x)[0])
+
+    def result(self, starts: ArrayLike, policy: Policy, scene: Scene, wall_time: float) -> Rollouts:
+        """The :class:`Rollouts` (trajectories batch first)."""
+        b, d = self.x.shape
+        traj, vel, vals = self.traj, self.vel, self.vals
+        return Rollouts(
+            starts=np.asarray(starts, dtype=np.float64).reshape(b, d).copy(),
+            final_positions=self.x,
+            reached_step=self.reached_step,
+            min_distance=self.min_sd,
+            max_value_increase=self.max_rise,
+            final_speed=self.final_speed,
+            position_violation=self.pos_viol,
+            velocity_violation=self.vel_viol,
+            diverged=self.diverged,
+            dt=self.dt,
+            steps=self.steps,
+            tolerance=self.tol,
+            goal=self.goal.copy(),
+            obstacle_names=tuple(o.name for o in scene.obstacles),
+            positions=None if traj is None else np.ascontiguousarray(traj.transpose(1, 0, 2)),
+            velocities=None if vel is None else np.ascontiguousarray(vel.transpose(1, 0, 2)),
+            values=None if vals is None else np.ascontiguousarray(vals.T),
+            info={"policy": policy.kind, "scene": scene.name, "wall_time": wall_time},
+        )
 
 
 def _evaluator(policy: Policy, scene: Scene, track_value: bool) -> Evaluator:
@@ -461,12 +387,4 @@ def _evaluator(policy: Policy, scene: Scene, track_value: bool) -> Evaluator:
     return evaluate
 
 
-__all__ = [
-    "DenseCheck",
-    "Rollouts",
-    "dense_check",
-    "dense_free_starts",
-    "dense_grid_step",
-    "load_rollouts",
-    "rollout",
-]
+__all__ = ["Rollouts", "load_rollouts", "rollout"]

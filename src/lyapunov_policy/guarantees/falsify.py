@@ -9,17 +9,16 @@ returned with its *kind* and *location*:
 * ``"no_decrease"`` — V(x + dt·π(x)) > (1 − ε)V(x) at the rollout step dt (the decrease of
   eq. 13 for the Euler step the rollouts take);
 * ``"stuck"``, ``"left_limits"``, ``"collided"`` — rollouts with obstacle avoidance on
-  (:class:`~lyapunov_policy.avoidance.modulation.ModulatedPolicy`) from the grid that did not reach
-  the
-  goal, left the workspace limits or came closer than 0 to an obstacle. The location is the
-  start; ``final`` holds where the run ended.
+  (:class:`~lyapunov_policy.avoidance.modulation.ModulatedPolicy`) from the grid that did not
+  reach the goal, left the workspace limits or came closer than 0 to an obstacle. The location
+  is the start; ``final`` holds where the run ended.
 
 The search is a dense grid over the free workspace (``scene.is_free``) plus projected gradient
 steps from the worst grid points on three objectives — V/‖u‖ (down), the relative decrease
 margin V(x')/V(x) − (1 − ε) (up) and ‖∂V/∂u‖ (down) — with central finite-difference gradients
 of the objectives, normalised steps, and projection onto the free workspace (a step that leaves
 it is halved). Everything is deterministic for a given ``seed`` (it only jitters the starts of
-the adversarial search).
+the adversarial search and draws the rollout subsample). :see docs/guarantees.md#falsifier
 """
 
 from __future__ import annotations
@@ -30,7 +29,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,19 +37,22 @@ from numpy.typing import NDArray
 from lyapunov_policy.avoidance.modulation import ModulatedPolicy
 from lyapunov_policy.errors import FalsifyError
 from lyapunov_policy.evaluation.rollout import rollout
-from lyapunov_policy.files import atomic_path
+from lyapunov_policy.files import jsonable, write_text
+from lyapunov_policy.numerics import FloatArray, unit_rows
 from lyapunov_policy.policy import Policy
 from lyapunov_policy.scene.scene import Scene
-from lyapunov_policy.settings import build_settings, settings_dict
+from lyapunov_policy.settings import Settings, build_settings, settings_dict
 
-FloatArray = NDArray[np.float64]
-
+#: A counterexample kind (:data:`KINDS`).
+CounterexampleKind = Literal[
+    "nonpositive", "critical", "no_decrease", "stuck", "left_limits", "collided"
+]
 #: Counterexample kinds, in report order.
-KINDS = ("nonpositive", "critical", "no_decrease", "stuck", "left_limits", "collided")
+KINDS: tuple[CounterexampleKind, ...] = get_args(CounterexampleKind)
 
 
 @dataclass(frozen=True)
-class FalsifySettings:
+class FalsifySettings(Settings):
     """Settings of :func:`falsify` (keyword overrides, unknown keys raise)."""
 
     grid_step: float | None = None  # m; None: the scene's dense start grid step
@@ -67,27 +69,29 @@ class FalsifySettings:
     dedup: float | None = None  # m, counterexamples closer than this merge; None: grid_step/2
     seed: int = 0  # jitter of the adversarial starts and the rollout subsample
 
+    def validate(self) -> None:
+        self.positive("grid_step", "dt", allow_none=True)
+        self.positive("goal_radius", "dedup", allow_none=True, allow_zero=True)
+        self.positive("critical_tolerance", allow_zero=True)
+        self.require(
+            self.epsilon is None or 0 <= self.epsilon < 1,
+            f"epsilon must be in [0, 1) or None, got {self.epsilon}",
+        )
+        for name in ("adversarial_starts", "adversarial_steps"):
+            v = getattr(self, name)
+            self.require(v >= 0, f"{name} must be >= 0, got {v}")
+        self.require(
+            0 < self.step_fraction <= 10,
+            f"step_fraction must be in (0, 10], got {self.step_fraction}",
+        )
+        for name in ("max_rollouts", "rollout_steps"):
+            v = getattr(self, name)
+            self.require(v is None or v >= 1, f"{name} must be >= 1 or None, got {v}")
+
 
 def falsify_settings(base: FalsifySettings | None = None, **overrides: Any) -> FalsifySettings:
-    """Build and check :class:`FalsifySettings`."""
-    s = build_settings(FalsifySettings, base, **overrides)
-    checks = [
-        (s.grid_step is None or s.grid_step > 0, f"grid_step must be > 0 m: {s.grid_step}"),
-        (s.goal_radius is None or s.goal_radius >= 0, "goal_radius must be >= 0 m"),
-        (s.critical_tolerance >= 0, "critical_tolerance must be >= 0"),
-        (s.dt is None or s.dt > 0, f"dt must be > 0 s, got {s.dt}"),
-        (s.epsilon is None or 0 <= s.epsilon < 1, f"epsilon must be in [0, 1): {s.epsilon}"),
-        (s.adversarial_starts >= 0, "adversarial_starts must be >= 0"),
-        (s.adversarial_steps >= 0, "adversarial_steps must be >= 0"),
-        (0 < s.step_fraction <= 10, "step_fraction must be in (0, 10]"),
-        (s.max_rollouts is None or s.max_rollouts >= 1, "max_rollouts must be >= 1 or None"),
-        (s.rollout_steps is None or s.rollout_steps >= 1, "rollout_steps must be >= 1"),
-        (s.dedup is None or s.dedup >= 0, "dedup must be >= 0 m"),
-    ]
-    for ok, msg in checks:
-        if not ok:
-            raise FalsifyError(f"FalsifySettings: {msg}")
-    return s
+    """Build and check :class:`FalsifySettings` (a bad value raises ``SettingsError``)."""
+    return build_settings(FalsifySettings, base, **overrides)
 
 
 @dataclass(eq=False)
@@ -168,9 +172,7 @@ class Falsification:
                 strict=True,
             )
         ]
-        with atomic_path(path, suffix=".json") as tmp:
-            tmp.write_text(json.dumps(data, indent=1), encoding="utf-8")
-        return Path(path)
+        return write_text(path, json.dumps(jsonable(data), indent=1))
 
 
 def _gradient_fn(policy: Policy) -> Callable[[FloatArray], tuple[FloatArray, FloatArray]]:
@@ -254,8 +256,7 @@ def _descend(
     fx = f(x)
     for _ in range(steps):
         g = _fd_gradient(f, x, fd_h)
-        n = np.linalg.norm(g, axis=1, keepdims=True)
-        direction = np.divide(-g, n, out=np.zeros_like(g), where=n > 0)
+        direction = unit_rows(-g)
         cand, ok = _project(scene, x, x + h[:, None] * direction, goal_radius)
         fc = f(cand)
         better = ok & (fc < fx)
@@ -276,7 +277,9 @@ def falsify(
     ``policy``: a policy with a Lyapunov function (a :class:`LyapunovPolicy`, SEDS, …); a
     :class:`ModulatedPolicy` is checked through its nominal policy for the pointwise kinds and
     rolled out as given; any other policy is wrapped in ``ModulatedPolicy(policy, scene)`` for
-    the rollouts. ``settings``/``overrides``: :class:`FalsifySettings`.
+    the rollouts. ``settings``/``overrides``: :class:`FalsifySettings`. Raises
+    :class:`FalsifyError` for a dimension mismatch or a scene without a free grid point, and
+    :class:`~lyapunov_policy.errors.SettingsError` for a bad setting.
     """
     t0 = time.perf_counter()
     if policy.dimension != scene.dimension:
@@ -285,28 +288,71 @@ def falsify(
         )
     s = falsify_settings(settings, **overrides)
     nominal = policy.nominal
-    modulated = policy if isinstance(policy, ModulatedPolicy) else ModulatedPolicy(policy, scene)
     dt = float(scene.evaluation.dt if s.dt is None else s.dt)
     eps_default = getattr(getattr(nominal, "settings", None), "epsilon", 0.0)
     eps = float(eps_default if s.epsilon is None else s.epsilon)
     goal_radius = float(scene.evaluation.tolerance if s.goal_radius is None else s.goal_radius)
     step = s.grid_step or scene.evaluation.dense_grid_step or scene.demonstrations.grid_step / 3
-    scale = float(getattr(nominal, "scale", scene.scale))
-    checks = _Checks(nominal, scale, dt, eps)
-    rng = np.random.default_rng(s.seed)
+    checks = _Checks(nominal, float(getattr(nominal, "scale", scene.scale)), dt, eps)
+    rng = np.random.default_rng(s.seed)  # the adversarial starts first, then the rollouts
 
+    grid = _free_grid(scene, step, goal_radius)
+    found = _point_search(checks, scene, grid, s, rng, step, goal_radius)
+    n_roll = 0
+    if s.rollouts:
+        modulated = (
+            policy if isinstance(policy, ModulatedPolicy) else ModulatedPolicy(policy, scene)
+        )
+        rows, n_roll = _rollout_search(modulated, scene, grid, s, rng, dt)
+        found += rows
+    radius = s.grid_step / 2 if s.dedup is None and s.grid_step else s.dedup
+    result = _merge(found, step / 2 if radius is None else radius, scene.dimension)
+    points = result["points"]
+    return Falsification(
+        **result,
+        values=np.asarray(nominal.batch_value(points)) if len(points) else np.zeros(0),
+        n_grid=len(grid),
+        n_rollouts=n_roll,
+        elapsed=time.perf_counter() - t0,
+        settings=settings_dict(s) | {"dt": dt, "epsilon": eps, "grid_step": step},
+        info={"scene": scene.name, "policy": policy.kind},
+    )
+
+
+#: One batch of counterexamples: (kind, points (n, d), margins (n,), source, final (n, d)).
+_Found = tuple[str, FloatArray, FloatArray, str, FloatArray]
+#: The kinds found by rollouts (never deduplicated: each start is its own counterexample).
+_ROLLOUT_KINDS = ("stuck", "left_limits", "collided")
+
+
+def _free_grid(scene: Scene, step: float, goal_radius: float) -> FloatArray:
+    """The points (N, d) of ``scene.grid(step)`` that are free and outside the goal ball."""
     grid = scene.grid(step)
     keep = scene.is_free(grid) & (np.linalg.norm(grid - scene.goal, axis=1) > goal_radius)
     grid = grid[keep]
     if len(grid) == 0:
         raise FalsifyError(f"scene {scene.name!r} has no free grid point at step {step} m")
-    found: list[tuple[str, FloatArray, FloatArray, str, FloatArray]] = []
+    return grid
 
+
+def _point_search(
+    checks: _Checks,
+    scene: Scene,
+    grid: FloatArray,
+    s: FalsifySettings,
+    rng: np.random.Generator,
+    step: float,
+    goal_radius: float,
+) -> list[_Found]:
+    """The pointwise kinds: every grid point, then the adversarial descent from the
+    ``adversarial_starts`` worst grid points of each objective (minimised; "bad" below 0 or
+    the critical tolerance)."""
     objectives: list[tuple[str, Callable[[FloatArray], FloatArray], Callable[[Any], Any]]] = [
         ("nonpositive", checks.positivity, lambda m: m <= 0),
         ("critical", checks.gradient_norm, lambda m: m < s.critical_tolerance),
         ("no_decrease", lambda x: -checks.decrease(x), lambda m: m < 0),
     ]
+    found: list[_Found] = []
     for kind, f, bad in objectives:
         m = f(grid)
         hit = bad(m)
@@ -319,27 +365,40 @@ def falsify(
             mx = f(x)
             hit = bad(mx)
             found.append((kind, x[hit], mx[hit], "adversarial", x[hit]))
+    return found
 
-    n_roll = 0
-    if s.rollouts:
-        starts = grid
-        if s.max_rollouts is not None and len(grid) > s.max_rollouts:
-            pick = np.sort(rng.choice(len(grid), s.max_rollouts, replace=False))
-            starts = grid[pick]
-        n_roll = len(starts)
-        ro = rollout(modulated, scene, starts, dt=dt, steps=s.rollout_steps, record=False)
-        far = np.linalg.norm(ro.final_positions - scene.goal, axis=1)
-        for kind, mask, margin in (
-            ("stuck", ro.stuck, far),
-            ("left_limits", ro.position_violation, far),
-            ("collided", ro.collided(), ro.closest),
-        ):
-            found.append((kind, starts[mask], margin[mask], "rollout", ro.final_positions[mask]))
 
-    sign = {"no_decrease": -1.0}
+def _rollout_search(
+    modulated: Policy,
+    scene: Scene,
+    grid: FloatArray,
+    s: FalsifySettings,
+    rng: np.random.Generator,
+    dt: float,
+) -> tuple[list[_Found], int]:
+    """The rollout kinds from (an evenly drawn subsample of) the grid; and the rollouts run.
+    Margins: the distance from the goal at the end, the closest distance for "collided"."""
+    starts = grid
+    if s.max_rollouts is not None and len(grid) > s.max_rollouts:
+        pick = np.sort(rng.choice(len(grid), s.max_rollouts, replace=False))
+        starts = grid[pick]
+    ro = rollout(modulated, scene, starts, dt=dt, steps=s.rollout_steps, record=False)
+    far = np.linalg.norm(ro.final_positions - scene.goal, axis=1)
+    found: list[_Found] = []
+    for kind, mask, margin in (
+        ("stuck", ro.stuck, far),
+        ("left_limits", ro.position_violation, far),
+        ("collided", ro.collided(), ro.closest),
+    ):
+        found.append((kind, starts[mask], margin[mask], "rollout", ro.final_positions[mask]))
+    return found, len(starts)
+
+
+def _merge(found: list[_Found], radius: float, d: int) -> dict[str, Any]:
+    """The fields points, kinds, margins, sources and final of a :class:`Falsification`: the
+    batches of each kind in :data:`KINDS` order, pointwise kinds deduplicated at ``radius``."""
+    sign = {"no_decrease": -1.0}  # its objective was minimised as −margin
     pts, kinds, margins, sources, finals = [], [], [], [], []
-    radius = s.grid_step / 2 if s.dedup is None and s.grid_step else s.dedup
-    radius = step / 2 if radius is None else radius
     for kind in KINDS:
         rows = [r for r in found if r[0] == kind and len(r[1])]
         if not rows:
@@ -348,29 +407,21 @@ def falsify(
         mm = np.concatenate([r[2] for r in rows]) * sign.get(kind, 1.0)
         src = np.concatenate([np.full(len(r[1]), r[3]) for r in rows])
         fin = np.concatenate([r[4] for r in rows])
-        sel = _dedup(p, radius) if kind not in ("stuck", "left_limits", "collided") else None
-        if sel is not None:
+        if kind not in _ROLLOUT_KINDS:
+            sel = _dedup(p, radius)
             p, mm, src, fin = p[sel], mm[sel], src[sel], fin[sel]
         pts.append(p)
         kinds.append(np.full(len(p), kind))
         margins.append(mm)
         sources.append(src)
         finals.append(fin)
-    d = scene.dimension
-    points = np.concatenate(pts) if pts else np.zeros((0, d))
-    return Falsification(
-        points=points,
-        kinds=np.concatenate(kinds).astype(np.str_) if kinds else np.zeros(0, dtype=np.str_),
-        values=np.asarray(nominal.batch_value(points)) if len(points) else np.zeros(0),
-        margins=np.concatenate(margins) if margins else np.zeros(0),
-        sources=np.concatenate(sources).astype(np.str_) if sources else np.zeros(0, np.str_),
-        final=np.concatenate(finals) if finals else np.zeros((0, d)),
-        n_grid=len(grid),
-        n_rollouts=n_roll,
-        elapsed=time.perf_counter() - t0,
-        settings=settings_dict(s) | {"dt": dt, "epsilon": eps, "grid_step": step},
-        info={"scene": scene.name, "policy": policy.kind},
-    )
+    return {
+        "points": np.concatenate(pts) if pts else np.zeros((0, d)),
+        "kinds": np.concatenate(kinds).astype(np.str_) if kinds else np.zeros(0, dtype=np.str_),
+        "margins": np.concatenate(margins) if margins else np.zeros(0),
+        "sources": np.concatenate(sources).astype(np.str_) if sources else np.zeros(0, np.str_),
+        "final": np.concatenate(finals) if finals else np.zeros((0, d)),
+    }
 
 
 def _dedup(points: FloatArray, radius: float) -> NDArray[np.intp]:

@@ -31,6 +31,7 @@ from lyapunov_policy.demos.trajopt import StartError, TrajOptSettings, plan_demo
 from lyapunov_policy.errors import RefineError
 from lyapunov_policy.guarantees.falsify import (
     KINDS,
+    CounterexampleKind,
     Falsification,
     FalsifySettings,
     falsify,
@@ -38,13 +39,13 @@ from lyapunov_policy.guarantees.falsify import (
 )
 from lyapunov_policy.learning.lyapunov import LyapunovPolicy, fit_lyapunov
 from lyapunov_policy.scene.scene import Scene
-from lyapunov_policy.settings import build_settings, settings_dict
+from lyapunov_policy.settings import Settings, build_settings, settings_dict
 
 FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class RefineSettings:
+class RefineSettings(Settings):
     """Settings of :func:`refine` (keyword overrides, unknown keys raise)."""
 
     rounds: int = 5  # maximum falsify → plan → retrain rounds
@@ -52,27 +53,24 @@ class RefineSettings:
     max_starts: int = 20  # new trajectory optimizations per round (after clustering)
     cluster_step: float | None = None  # m, grid of the clustering; None: the demo grid step / 2
     epochs: int = 300  # retraining epochs per round (from the current weights)
-    kinds: tuple[str, ...] = KINDS  # counterexample kinds that seed new demonstrations
+    kinds: tuple[CounterexampleKind, ...] = KINDS  # kinds that seed new demonstrations
     seed: int = 0  # training seed of every round
+
+    def validate(self) -> None:
+        self.require(self.rounds >= 0, f"rounds must be >= 0, got {self.rounds}")
+        self.positive("time_budget", "cluster_step", allow_none=True)
+        self.require(self.max_starts >= 1, f"max_starts must be >= 1, got {self.max_starts}")
+        self.require(self.epochs >= 1, f"epochs must be >= 1, got {self.epochs}")
+        self.require(len(self.kinds) > 0, f"kinds must be some of {KINDS}, got {self.kinds}")
 
 
 def refine_settings(base: RefineSettings | None = None, **overrides: Any) -> RefineSettings:
-    """Build and check :class:`RefineSettings`."""
-    s = build_settings(RefineSettings, base, **overrides)
-    object.__setattr__(s, "kinds", tuple(str(k) for k in s.kinds))
-    unknown = sorted(set(s.kinds) - set(KINDS))
-    checks = [
-        (s.rounds >= 0, f"rounds must be >= 0, got {s.rounds}"),
-        (s.time_budget is None or s.time_budget > 0, "time_budget must be > 0 s or None"),
-        (s.max_starts >= 1, f"max_starts must be >= 1, got {s.max_starts}"),
-        (s.cluster_step is None or s.cluster_step > 0, "cluster_step must be > 0 m or None"),
-        (s.epochs >= 1, f"epochs must be >= 1, got {s.epochs}"),
-        (not unknown and len(s.kinds) > 0, f"kinds must be some of {KINDS}, got {s.kinds}"),
-    ]
-    for ok, msg in checks:
-        if not ok:
-            raise RefineError(f"RefineSettings: {msg}")
-    return s
+    """Build and check :class:`RefineSettings` (a bad value raises ``SettingsError``).
+
+    ``kinds`` may hold any ``str`` (NumPy strings too)."""
+    if overrides.get("kinds") is not None:
+        overrides["kinds"] = tuple(str(k) for k in overrides["kinds"])
+    return build_settings(RefineSettings, base, **overrides)
 
 
 @dataclass(eq=False)
@@ -156,9 +154,49 @@ def refine(
     ``demos`` are the demonstrations ``policy`` was trained on (the new ones are appended;
     their goal must be the policy's). ``falsify_with``: :class:`FalsifySettings` (or a dict of
     overrides) for every falsification; ``trajopt``: settings of the new trajectory
-    optimizations. ``settings``/``overrides``: :class:`RefineSettings`.
+    optimizations. ``settings``/``overrides``: :class:`RefineSettings`. Raises
+    :class:`RefineError` for a policy, scene and demonstrations that do not fit together, and
+    :class:`~lyapunov_policy.errors.SettingsError` for a bad setting.
     """
     t0 = time.perf_counter()
+    _check_inputs(policy, scene, demos)
+    s = refine_settings(settings, **overrides)
+    fs = (
+        falsify_settings(**falsify_with)
+        if isinstance(falsify_with, dict)
+        else falsify_settings(falsify_with)
+    )
+    loop = _Loop(scene, demos, s, trajopt, progress, t0)
+    current = policy
+    found = falsify(current, scene, fs)
+    stalled = False  # a round could not plan any new demonstration
+    for k in range(s.rounds):
+        if not found.found or loop.out_of_time():
+            break
+        row = _plan_round(loop, found, k + 1)
+        if row["planned"] == 0:
+            row.update(train_status="skipped", time=loop.elapsed())
+            loop.rows.append(row)
+            stalled = True
+            break
+        current, train_status = _retrain(loop, current)
+        found = falsify(current, scene, fs)
+        row.update(train_status=train_status, after=found.counts(), time=loop.elapsed())
+        loop.rows.append(row)
+    status = "no_new_demonstrations" if stalled else "budget" if found.found else "clean"
+    return RefineResult(
+        policy=current,
+        demos=loop.demos,
+        status=status,
+        rounds=loop.rows,
+        final=found,
+        wall_time=loop.elapsed(),
+        settings=settings_dict(s) | {"falsify": settings_dict(fs), "cluster_step": loop.step},
+    )
+
+
+def _check_inputs(policy: LyapunovPolicy, scene: Scene, demos: Demonstrations) -> None:
+    """Raise :class:`RefineError` unless policy, scene and demonstrations fit together."""
     if not isinstance(policy, LyapunovPolicy):
         raise RefineError(f"refine retrains a Lyapunov network policy, got {policy.kind!r}")
     if policy.dimension != scene.dimension or demos.dimension != scene.dimension:
@@ -171,103 +209,94 @@ def refine(
             f"the demonstrations' goal {demos.goal.tolist()} is not the goal of scene "
             f"{scene.name!r} {scene.goal.tolist()}"
         )
-    s = refine_settings(settings, **overrides)
-    fs = (
-        falsify_settings(**falsify_with)
-        if isinstance(falsify_with, dict)
-        else falsify_settings(falsify_with)
-    )
-    step = s.cluster_step or scene.demonstrations.grid_step / 2
-    trajectories: list[tuple[ArrayLike, ArrayLike]] = [
-        (p.copy(), v.copy()) for p, v in demos.trajectories()
-    ]
-    metadata = dict(demos.metadata)
-    rows: list[dict[str, Any]] = []
-    current = policy
-    status = "budget"
 
-    def out_of_time() -> bool:
-        return s.time_budget is not None and time.perf_counter() - t0 >= s.time_budget
 
-    found = falsify(current, scene, fs)
-    for k in range(s.rounds):
-        if not found.found:
-            status = "clean"
+class _Loop:
+    """The state of one refinement: the growing demonstrations, the report rows, the clock."""
+
+    def __init__(
+        self,
+        scene: Scene,
+        demos: Demonstrations,
+        s: RefineSettings,
+        trajopt: TrajOptSettings | None,
+        progress: bool,
+        t0: float,
+    ) -> None:
+        self.scene, self.s, self.trajopt, self.progress, self.t0 = scene, s, trajopt, progress, t0
+        self.demos = demos  # the training demonstrations so far
+        self.step = s.cluster_step or scene.demonstrations.grid_step / 2  # m, clustering grid
+        self.trajectories: list[tuple[ArrayLike, ArrayLike]] = [
+            (p.copy(), v.copy()) for p, v in demos.trajectories()
+        ]
+        self.metadata = dict(demos.metadata)
+        self.rows: list[dict[str, Any]] = []
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def out_of_time(self) -> bool:
+        return self.s.time_budget is not None and self.elapsed() >= self.s.time_budget
+
+
+def _plan_round(loop: _Loop, found: Falsification, number: int) -> dict[str, Any]:
+    """Plan demonstrations from the clustered free counterexamples of the chosen kinds and
+    append the verified ones (and, when any, rebuild ``loop.demos``); the round's report row."""
+    scene, s, demos = loop.scene, loop.s, loop.demos
+    pts = found.points[np.isin(found.kinds, s.kinds)]
+    free = scene.is_free(pts) if len(pts) else np.zeros(0, dtype=bool)
+    pts = pts[free]
+    priority = -np.linalg.norm(pts - scene.goal, axis=1)  # start from the nearest
+    pick = cluster_starts(pts, priority, loop.step, s.max_starts)
+    planned = failed = 0
+    for x0 in pts[pick]:
+        try:
+            res = plan_demonstration(scene, x0, loop.trajopt, dt=demos.dt)
+        except StartError:
+            failed += 1
+            continue
+        if res.success:
+            loop.trajectories.append((res.positions, res.velocities))
+            planned += 1
+        else:
+            failed += 1
+        if loop.out_of_time():
             break
-        if out_of_time():
-            break
-        mask = np.isin(found.kinds, s.kinds)
-        pts = found.points[mask]
-        free = scene.is_free(pts) if len(pts) else np.zeros(0, dtype=bool)
-        pts = pts[free]
-        priority = -np.linalg.norm(pts - scene.goal, axis=1)  # start from the nearest
-        pick = cluster_starts(pts, priority, step, s.max_starts)
-        planned = failed = 0
-        for x0 in pts[pick]:
-            try:
-                res = plan_demonstration(scene, x0, trajopt, dt=demos.dt)
-            except StartError:
-                failed += 1
-                continue
-            if res.success:
-                trajectories.append((res.positions, res.velocities))
-                planned += 1
-            else:
-                failed += 1
-            if out_of_time():
-                break
-        row: dict[str, Any] = {
-            "round": k + 1,
-            "counterexamples": found.counts(),
-            "total": len(found),
-            "starts": len(pick),
-            "planned": planned,
-            "failed": failed,
-        }
-        if planned == 0:
-            row.update(train_status="skipped", time=time.perf_counter() - t0)
-            rows.append(row)
-            status = "no_new_demonstrations"
-            break
-        metadata["refinement_demonstrations"] = len(trajectories) - demos.n_trajectories
-        demos = Demonstrations.from_trajectories(
-            trajectories, demos.goal, demos.dt, demos.scene, metadata
+    if planned:
+        added = len(loop.trajectories) - demos.n_trajectories
+        loop.metadata["refinement_demonstrations"] = added
+        loop.demos = Demonstrations.from_trajectories(
+            loop.trajectories, demos.goal, demos.dt, demos.scene, loop.metadata
         )
-        budget: dict[str, Any] = {}
-        if s.time_budget is not None:
-            # A round's retraining may not run past the refinement's own budget (the
-            # resumed model's settings could carry a longer one, or none).
-            budget["time_budget"] = max(s.time_budget - (time.perf_counter() - t0), 1.0)
-        trained = fit_lyapunov(
-            demos,
-            resume_from=current,
-            epochs=s.epochs,
-            seed=s.seed,
-            progress=progress,
-            **budget,
-        )
-        assert isinstance(trained.policy, LyapunovPolicy)
-        current = trained.policy
-        found = falsify(current, scene, fs)
-        row.update(
-            train_status=trained.status,
-            after=found.counts(),
-            time=time.perf_counter() - t0,
-        )
-        rows.append(row)
-    else:
-        status = "clean" if not found.found else "budget"
-    if status == "budget" and not found.found:
-        status = "clean"
-    return RefineResult(
-        policy=current,
-        demos=demos,
-        status=status,
-        rounds=rows,
-        final=found,
-        wall_time=time.perf_counter() - t0,
-        settings=settings_dict(s) | {"falsify": settings_dict(fs), "cluster_step": step},
+    return {
+        "round": number,
+        "counterexamples": found.counts(),
+        "total": len(found),
+        "starts": len(pick),
+        "planned": planned,
+        "failed": failed,
+    }
+
+
+def _retrain(loop: _Loop, current: LyapunovPolicy) -> tuple[LyapunovPolicy, str]:
+    """Retrain from ``current`` on ``loop.demos`` for ``epochs`` epochs: the new policy and
+    the training status."""
+    s = loop.s
+    budget: dict[str, Any] = {}
+    if s.time_budget is not None:
+        # A round's retraining may not run past the refinement's own budget (the resumed
+        # model's settings could carry a longer one, or none).
+        budget["time_budget"] = max(s.time_budget - loop.elapsed(), 1.0)
+    trained = fit_lyapunov(
+        loop.demos,
+        resume_from=current,
+        epochs=s.epochs,
+        seed=s.seed,
+        progress=loop.progress,
+        **budget,
     )
+    assert isinstance(trained.policy, LyapunovPolicy)
+    return trained.policy, trained.status
 
 
 __all__ = ["RefineError", "RefineResult", "RefineSettings", "cluster_starts", "refine"]

@@ -10,6 +10,7 @@ import numpy as np
 
 from lyapunov_policy.demos.dataset import Demonstrations
 from lyapunov_policy.errors import DatasetError
+from lyapunov_policy.numerics import unit_rows
 from lyapunov_policy.plotting.scene import draw_scene, new_figure, save_figure
 from lyapunov_policy.scene.scene import Scene, parse_scene
 
@@ -44,10 +45,10 @@ def draw_demonstrations(
         pts, dirs = [], []
         for pos, vel in demos.trajectories():
             idx = np.unique(np.linspace(0, len(pos) - 2, min(per_traj, len(pos) - 1)).astype(int))
-            speed = np.linalg.norm(vel[idx], axis=1, keepdims=True)
-            moving = speed[:, 0] > 0
+            u = unit_rows(vel[idx])  # (n, 2), 0 where the demonstration stands still
+            moving = np.any(u != 0, axis=1)
             pts.append(pos[idx][moving])
-            dirs.append(vel[idx][moving] / speed[moving])
+            dirs.append(u[moving])
         p, u = np.vstack(pts), np.vstack(dirs)
         ax.quiver(
             p[:, 0], p[:, 1], u[:, 0], u[:, 1], color=color, angles="xy", pivot="mid",

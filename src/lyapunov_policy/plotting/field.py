@@ -57,9 +57,6 @@ def plot_field(
     dashed. ``rollouts`` with recorded positions are drawn on top (reached: black, stuck:
     orange, collided: red). Returns the axes.
     """
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Polygon
-
     if scene.dimension != 2:
         raise ValueError("plot_field draws 2D scenes only")
     if ax is None:
@@ -78,20 +75,55 @@ def plot_field(
     vel = np.asarray(policy(pts), dtype=np.float64)
     blocked = ~free.reshape(shape)
 
-    v_free = value[~blocked & np.isfinite(value)]
-    if v_free.size:
-        levels = np.unique(np.quantile(v_free, np.linspace(0.0, 1.0, value_levels + 1)))
-        vm = np.ma.masked_array(value, mask=blocked)
-        if levels.size >= 2:
-            cs = ax.contourf(gx, gy, vm, levels=levels, cmap="YlGnBu", alpha=0.75, zorder=0)
-            ax.contour(gx, gy, vm, levels=levels[1:-1:2], colors="k", linewidths=0.4, alpha=0.5)
-            if colorbar:
-                cb = plt.colorbar(cs, ax=ax, fraction=0.046, pad=0.04)
-                cb.set_label("V(x)")
-                ticks = levels[:: max(1, len(levels) // 6)]
-                cb.set_ticks(ticks.tolist())
-                cb.set_ticklabels([f"{t:.3g}" for t in ticks])
+    _draw_value(ax, gx, gy, value, blocked, value_levels, colorbar)
+    _draw_streamlines(ax, gx, gy, vel, blocked, density)
+    _draw_obstacles(ax, scene)
+    if rollouts is not None and rollouts.positions is not None:
+        _draw_rollouts(ax, rollouts, max_rollouts)
+    if title is None:
+        title = f"{scene.name}: {policy.kind} policy"
+        if isinstance(policy, ModulatedPolicy):
+            title = f"{scene.name}: {policy.nominal.kind} policy, modulated"
+    ax.set_title(title)
+    return ax
 
+
+def _draw_value(
+    ax: Any,
+    gx: np.ndarray,
+    gy: np.ndarray,
+    value: np.ndarray,
+    blocked: np.ndarray,
+    value_levels: int,
+    colorbar: bool,
+) -> None:
+    """V (ny, nx) outside the ``blocked`` cells, coloured by quantile levels, every other level
+    as a contour line."""
+    import matplotlib.pyplot as plt
+
+    v_free = value[~blocked & np.isfinite(value)]
+    if not v_free.size:
+        return
+    levels = np.unique(np.quantile(v_free, np.linspace(0.0, 1.0, value_levels + 1)))
+    vm = np.ma.masked_array(value, mask=blocked)
+    if levels.size < 2:
+        return
+    cs = ax.contourf(gx, gy, vm, levels=levels, cmap="YlGnBu", alpha=0.75, zorder=0)
+    ax.contour(gx, gy, vm, levels=levels[1:-1:2], colors="k", linewidths=0.4, alpha=0.5)
+    if colorbar:
+        cb = plt.colorbar(cs, ax=ax, fraction=0.046, pad=0.04)
+        cb.set_label("V(x)")
+        ticks = levels[:: max(1, len(levels) // 6)]
+        cb.set_ticks(ticks.tolist())
+        cb.set_ticklabels([f"{t:.3g}" for t in ticks])
+
+
+def _draw_streamlines(
+    ax: Any, gx: np.ndarray, gy: np.ndarray, vel: np.ndarray, blocked: np.ndarray, density: float
+) -> None:
+    """Streamlines of the velocities ``vel`` (ny·nx, 2), thicker where faster, none in the
+    ``blocked`` (ny, nx) cells."""
+    shape = blocked.shape
     u = np.ma.masked_array(vel[:, 0].reshape(shape), mask=blocked)
     w = np.ma.masked_array(vel[:, 1].reshape(shape), mask=blocked)
     speed = np.hypot(vel[:, 0], vel[:, 1]).reshape(shape)
@@ -100,6 +132,12 @@ def plot_field(
     ax.streamplot(
         gx, gy, u, w, density=density, color=STREAM_COLOR, linewidth=lw, arrowsize=0.9, zorder=3
     )
+
+
+def _draw_obstacles(ax: Any, scene: Scene) -> None:
+    """The obstacles grown by the robot's shape (dashed), then the scene, above the field."""
+    from matplotlib.patches import Polygon
+
     clearance = scene.clearance
     if clearance is not None:
         for c in clearance.minkowski:
@@ -110,21 +148,19 @@ def plot_field(
     for patch in ax.patches:
         patch.set_zorder(max(patch.get_zorder(), 4))
 
-    if rollouts is not None and rollouts.positions is not None:
-        n = min(len(rollouts), max_rollouts)
-        idx = np.linspace(0, len(rollouts) - 1, n).round().astype(int)
-        collided = rollouts.collided()
-        for i in idx:
-            color = "red" if collided[i] else ("black" if rollouts.reached[i] else "darkorange")
-            path = rollouts.positions[i]
-            ax.plot(path[:, 0], path[:, 1], color=color, lw=0.6, alpha=0.6, zorder=5)
-            ax.plot(*path[0], ".", color=color, ms=3, zorder=5)
-    if title is None:
-        title = f"{scene.name}: {policy.kind} policy"
-        if isinstance(policy, ModulatedPolicy):
-            title = f"{scene.name}: {policy.policy.kind} policy, modulated"
-    ax.set_title(title)
-    return ax
+
+def _draw_rollouts(ax: Any, rollouts: Rollouts, max_rollouts: int) -> None:
+    """At most ``max_rollouts`` recorded rollouts, evenly picked (reached: black, stuck:
+    orange, collided: red)."""
+    assert rollouts.positions is not None
+    n = min(len(rollouts), max_rollouts)
+    idx = np.linspace(0, len(rollouts) - 1, n).round().astype(int)
+    collided = rollouts.collided()
+    for i in idx:
+        color = "red" if collided[i] else ("black" if rollouts.reached[i] else "darkorange")
+        path = rollouts.positions[i]
+        ax.plot(path[:, 0], path[:, 1], color=color, lw=0.6, alpha=0.6, zorder=5)
+        ax.plot(*path[0], ".", color=color, ms=3, zorder=5)
 
 
 __all__ = ["STREAM_COLOR", "field_grid", "plot_field"]

@@ -1,31 +1,27 @@
 """Scenes: the user's description of a task (workspace limits, goal, robot hull, obstacles).
 
 A scene is a TOML file; every key is documented in ``docs/scenes.md``. :func:`load_scene`
-takes a built-in name (``hallway``, ``cross``) or a path, validates everything and returns a
-frozen :class:`Scene`. Errors name the file, the key and the problem.
+takes a built-in name (``hallway``, ``cross``, ``shelf``) or a path, validates everything
+(:mod:`lyapunov_policy.scene.parse` reads each table) and returns a frozen :class:`Scene`.
+Errors are :class:`~lyapunov_policy.errors.SceneError` naming the file, the key and the problem.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-import sys
 from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from lyapunov_policy.errors import GeometryError, SceneError
-from lyapunov_policy.scene.geometry import ConvexHull, TranslationalClearance
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - exercised on Python 3.10 only
-    import tomli as tomllib
+from lyapunov_policy.errors import SceneError
+from lyapunov_policy.scene import parse
+from lyapunov_policy.scene.clearance import Clearance, TranslationalClearance, clearance_for
+from lyapunov_policy.scene.hull import ConvexHull
+from lyapunov_policy.settings import Settings
 
 FloatArray = NDArray[np.float64]
 
@@ -33,22 +29,32 @@ BUILTIN_SCENES = ("hallway", "cross", "shelf")
 
 
 @dataclass(frozen=True)
-class DemonstrationSettings:
+class DemonstrationSettings(Settings):
     """``[demonstrations]``: how the start grid and each trajectory optimization are set up."""
 
     grid_step: float = 0.1  # spacing of the grid of start positions, m
     via_points: int = 50  # N: the trajectory has N+1 positions and N segments
     duration: float | None = None  # T = N·dt in s; None: chosen from the path length and v_max
 
+    def validate(self) -> None:
+        self.positive("grid_step")
+        self.require(self.via_points >= 1, f"via_points must be >= 1, got {self.via_points}")
+        self.positive("duration", allow_none=True)
+
 
 @dataclass(frozen=True)
-class EvaluationSettings:
+class EvaluationSettings(Settings):
     """``[evaluation]``: rollouts used by evaluation, plots and the CLI."""
 
     dt: float = 0.01  # Euler step, s
     steps: int = 1000  # maximum number of steps per rollout
     tolerance: float = 0.01  # a rollout has reached the goal within this distance, m
     dense_grid_step: float | None = None  # dense start grid; None: grid_step / 3
+
+    def validate(self) -> None:
+        self.positive("dt", "tolerance")
+        self.require(self.steps >= 1, f"steps must be >= 1, got {self.steps}")
+        self.positive("dense_grid_step", allow_none=True)
 
 
 @dataclass(frozen=True)
@@ -90,10 +96,34 @@ class Scene:
 
     @cached_property
     def clearance(self) -> TranslationalClearance | None:
-        """Batched exact signed distance of the robot to every obstacle (None: no obstacles)."""
+        """The scene's general exact clearance kernel, built once (None: no obstacles).
+
+        ``clearance(x (B, d)) -> (sd (B, n_obs) m, normals (B, n_obs, d))``, normals from the
+        obstacle to the robot; every scene-level query (:meth:`distances`, :meth:`is_free`, the
+        start grids) and the trajectory optimiser use it. Its ``minkowski`` list holds the
+        C-space obstacles O_j ⊕ (−R).
+        """
         if not self.obstacles:
             return None
         return TranslationalClearance(self.robot, self.obstacle_hulls)
+
+    @cached_property
+    def fast_clearance(self) -> Clearance | None:
+        """The fastest exact kernel of the same contract, built once (None: no obstacles):
+        :class:`~lyapunov_policy.scene.clearance.PlanarClearance` in 2D, :attr:`clearance`
+        itself in 3D (:func:`~lyapunov_policy.scene.clearance.clearance_for`). The control
+        loop, the modulation and rollouts use it.
+
+        It agrees with :attr:`clearance` to rounding (~1e-16 m) but not bit for bit, and the
+        trajectory optimiser turns such differences into 1e-6 m changes of the demonstrations
+        (IPOPT's tolerance), so the scene-level queries keep the general kernel: the same
+        scene gives the same demonstrations, models and numbers as before.
+        """
+        if not self.obstacles:
+            return None
+        if self.dimension == 3:
+            return self.clearance
+        return clearance_for(self.robot, self.obstacle_hulls)
 
     def distances(self, positions: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Signed distances (B, n_obs) and normals (B, n_obs, d), obstacle to robot."""
@@ -140,216 +170,25 @@ class Scene:
 
 
 # --------------------------------------------------------------------------------------------
-# Loading and validation
+# Loading
 # --------------------------------------------------------------------------------------------
-
-_TOP_KEYS = {
-    "name",
-    "description",
-    "dimension",
-    "goal",
-    "lower",
-    "upper",
-    "velocity_limit",
-    "safety_distance",
-    "robot",
-    "obstacles",
-    "demonstrations",
-    "evaluation",
-    "seds",
-}
-_REQUIRED = ("dimension", "goal", "lower", "upper", "velocity_limit", "safety_distance", "robot")
-_HULL_KEYS = {"vertices", "box", "cylinder", "name", "reference"}
-_BOX_KEYS = {"center", "size", "angle", "rpy"}
-_CYLINDER_KEYS = {"center", "radius", "height", "sides"}
-_SECTION_KEYS: dict[str, type] = {
-    "demonstrations": DemonstrationSettings,
-    "evaluation": EvaluationSettings,
-}
-
-
-class _Ctx:
-    """Builds error messages that name the file and key."""
-
-    def __init__(self, where: str) -> None:
-        self.where = where
-
-    def err(self, key: str, problem: str) -> SceneError:
-        return SceneError(f"{self.where}: key '{key}': {problem}")
-
-
-def _check_keys(ctx: _Ctx, table: dict[str, Any], allowed: set[str], prefix: str) -> None:
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        raise ctx.err(
-            f"{prefix}{unknown[0]}",
-            f"unknown key (allowed: {', '.join(sorted(allowed))})",
-        )
-
-
-def _vector(ctx: _Ctx, key: str, value: Any, d: int, allow_scalar: bool = False) -> FloatArray:
-    if allow_scalar and isinstance(value, int | float) and not isinstance(value, bool):
-        value = [value] * d
-    if not isinstance(value, list) or not all(
-        isinstance(v, int | float) and not isinstance(v, bool) for v in value
-    ):
-        raise ctx.err(key, f"expected a list of {d} numbers, got {value!r}")
-    if len(value) != d:
-        raise ctx.err(key, f"expected {d} numbers for a {d}D scene, got {len(value)}")
-    arr = np.asarray(value, dtype=np.float64)
-    if not np.all(np.isfinite(arr)):
-        raise ctx.err(key, f"values must be finite, got {value!r}")
-    return arr
-
-
-def _number(ctx: _Ctx, key: str, value: Any, positive: bool = True) -> float:
-    if not isinstance(value, int | float) or isinstance(value, bool):
-        raise ctx.err(key, f"expected a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ctx.err(key, f"must be finite, got {value!r}")
-    if positive and v <= 0:
-        raise ctx.err(key, f"must be > 0, got {value!r}")
-    return v
-
-
-def _hull(ctx: _Ctx, key: str, table: Any, d: int, default_name: str) -> ConvexHull:
-    if not isinstance(table, dict):
-        raise ctx.err(key, "expected a table with 'vertices', 'box' or 'cylinder'")
-    _check_keys(ctx, table, _HULL_KEYS, f"{key}.")
-    name = str(table.get("name", default_name))
-    shapes = [k for k in ("vertices", "box", "cylinder") if k in table]
-    if len(shapes) != 1:
-        raise ctx.err(key, "give exactly one of 'vertices', 'box' or 'cylinder'")
-    try:
-        if shapes[0] == "cylinder":
-            cyl = table["cylinder"]
-            if d != 3:
-                raise ctx.err(f"{key}.cylinder", "cylinders are 3D shapes (upright, axis along z)")
-            if not isinstance(cyl, dict):
-                raise ctx.err(f"{key}.cylinder", "expected a table {center, radius, height, sides}")
-            _check_keys(ctx, cyl, _CYLINDER_KEYS, f"{key}.cylinder.")
-            for req in ("center", "radius", "height"):
-                if req not in cyl:
-                    raise ctx.err(f"{key}.cylinder.{req}", "missing")
-            sides = cyl.get("sides", 32)
-            if not isinstance(sides, int) or isinstance(sides, bool) or sides < 3:
-                raise ctx.err(f"{key}.cylinder.sides", f"expected an integer >= 3, got {sides!r}")
-            hull = ConvexHull.cylinder(
-                _vector(ctx, f"{key}.cylinder.center", cyl["center"], 3),
-                _number(ctx, f"{key}.cylinder.radius", cyl["radius"]),
-                _number(ctx, f"{key}.cylinder.height", cyl["height"]),
-                sides,
-                name=name,
-            )
-        elif shapes[0] == "vertices":
-            verts = table["vertices"]
-            if not isinstance(verts, list) or not all(isinstance(v, list) for v in verts):
-                raise ctx.err(f"{key}.vertices", "expected a list of points")
-            pts = [_vector(ctx, f"{key}.vertices[{i}]", v, d) for i, v in enumerate(verts)]
-            hull = ConvexHull(np.array(pts).reshape(-1, d), name=name)
-        else:
-            box = table["box"]
-            if not isinstance(box, dict):
-                raise ctx.err(f"{key}.box", "expected a table {center, size, angle|rpy}")
-            _check_keys(ctx, box, _BOX_KEYS, f"{key}.box.")
-            for req in ("center", "size"):
-                if req not in box:
-                    raise ctx.err(f"{key}.box.{req}", "missing")
-            center = _vector(ctx, f"{key}.box.center", box["center"], d)
-            size = _vector(ctx, f"{key}.box.size", box["size"], d)
-            if d == 2:
-                if "rpy" in box:
-                    raise ctx.err(f"{key}.box.rpy", "2D boxes take 'angle' (rad)")
-                angle: Any = _number(ctx, f"{key}.box.angle", box.get("angle", 0.0), False)
-            else:
-                if "angle" in box:
-                    raise ctx.err(f"{key}.box.angle", "3D boxes take 'rpy' = [roll, pitch, yaw]")
-                angle = _vector(ctx, f"{key}.box.rpy", box.get("rpy", [0.0, 0.0, 0.0]), 3)
-            hull = ConvexHull.box(center, size, angle, name=name)
-        if "reference" in table:
-            ref = _vector(ctx, f"{key}.reference", table["reference"], d)
-            hull = ConvexHull(hull.vertices, name=name, reference=ref)
-    except GeometryError as exc:
-        raise ctx.err(key, str(exc)) from None
-    return hull
-
-
-def _settings(ctx: _Ctx, key: str, table: Any, cls: type) -> Any:
-    if not isinstance(table, dict):
-        raise ctx.err(key, "expected a table")
-    fields = {f.name for f in dataclasses.fields(cls)}
-    _check_keys(ctx, table, fields, f"{key}.")
-    kwargs: dict[str, Any] = {}
-    for k, v in table.items():
-        default = getattr(cls(), k)
-        if isinstance(default, bool):
-            raise ctx.err(f"{key}.{k}", "unsupported")
-        if k in ("via_points", "steps"):
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ctx.err(f"{key}.{k}", f"expected a positive integer, got {v!r}")
-            kwargs[k] = v
-        else:
-            kwargs[k] = _number(ctx, f"{key}.{k}", v)
-    return cls(**kwargs)
 
 
 def parse_scene(text: str, where: str = "<string>") -> Scene:
-    """Parse and validate scene TOML ``text``; ``where`` names the source in error messages."""
-    ctx = _Ctx(where)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SceneError(f"{where}: not valid TOML: {exc}") from None
-    _check_keys(ctx, data, _TOP_KEYS, "")
-    for key in _REQUIRED:
-        if key not in data:
-            raise ctx.err(key, "missing (required)")
-    d = data["dimension"]
-    if d not in (2, 3) or isinstance(d, bool):
-        raise ctx.err("dimension", f"must be 2 or 3, got {d!r}")
-    name = data.get("name", Path(where).stem)
-    if not isinstance(name, str) or not name:
-        raise ctx.err("name", "expected a non-empty string")
-    goal = _vector(ctx, "goal", data["goal"], d)
-    lower = _vector(ctx, "lower", data["lower"], d)
-    upper = _vector(ctx, "upper", data["upper"], d)
-    if np.any(lower >= upper):
-        i = int(np.argmax(lower >= upper))
-        raise ctx.err("lower", f"lower[{i}] = {lower[i]} must be < upper[{i}] = {upper[i]}")
-    vlim = _vector(ctx, "velocity_limit", data["velocity_limit"], d, allow_scalar=True)
-    if np.any(vlim <= 0):
-        raise ctx.err("velocity_limit", f"every entry must be > 0, got {vlim.tolist()}")
-    dsafe = _number(ctx, "safety_distance", data["safety_distance"], positive=False)
-    if dsafe < 0:
-        raise ctx.err("safety_distance", f"must be >= 0, got {dsafe}")
-    robot = _hull(ctx, "robot", data["robot"], d, "robot")
-    robot = ConvexHull(robot.vertices, name="robot", reference=np.zeros(d))
-    if not robot.contains(np.zeros(d), margin=1e-12)[0]:
-        raise ctx.err("robot", "the robot's reference point (the origin) must lie inside its hull")
-    obstacles_raw = data.get("obstacles", [])
-    if not isinstance(obstacles_raw, list):
-        raise ctx.err("obstacles", "expected an array of tables ([[obstacles]])")
-    obstacles = []
-    names: set[str] = set()
-    for i, o in enumerate(obstacles_raw):
-        hull = _hull(ctx, f"obstacles[{i}]", o, d, f"obstacle{i}")
-        if hull.name in names:
-            raise ctx.err(f"obstacles[{i}].name", f"duplicate obstacle name {hull.name!r}")
-        names.add(hull.name)
-        obstacles.append(Obstacle(hull.name, hull))
-    demo = _settings(ctx, "demonstrations", data.get("demonstrations", {}), DemonstrationSettings)
-    evaluation = _settings(ctx, "evaluation", data.get("evaluation", {}), EvaluationSettings)
-    seds = data.get("seds", {})
-    if not isinstance(seds, dict):
-        raise ctx.err("seds", "expected a table")
-    _check_keys(ctx, seds, {"components"}, "seds.")
-    k = seds.get("components")
-    if k is not None and (not isinstance(k, int) or isinstance(k, bool) or k < 1):
-        raise ctx.err("seds.components", f"expected a positive integer, got {k!r}")
-    desc = data.get("description", "")
-    if not isinstance(desc, str):
-        raise ctx.err("description", "expected a string")
+    """Parse and validate scene TOML ``text``; ``where`` names the source in error messages.
+
+    Raises :class:`~lyapunov_policy.errors.SceneError` naming ``where``, the key and the problem.
+    """
+    ctx, data = parse.read_toml(text, where)
+    d = parse.read_dimension(ctx, data)
+    name = parse.read_string(ctx, data, "name", Path(where).stem, empty=False)
+    goal, lower, upper, vlim, dsafe = parse.read_workspace(ctx, data, d)
+    robot = parse.read_robot(ctx, data, d)
+    obstacles = tuple(Obstacle(h.name, h) for h in parse.read_obstacles(ctx, data, d))
+    demo = parse.read_settings(ctx, data, "demonstrations", DemonstrationSettings)
+    evaluation = parse.read_settings(ctx, data, "evaluation", EvaluationSettings)
+    seds_components = parse.read_seds(ctx, data)
+    desc = parse.read_string(ctx, data, "description", "", empty=True)
     scene = Scene(
         name=name,
         dimension=d,
@@ -359,17 +198,24 @@ def parse_scene(text: str, where: str = "<string>") -> Scene:
         velocity_limit=vlim,
         safety_distance=dsafe,
         robot=robot,
-        obstacles=tuple(obstacles),
+        obstacles=obstacles,
         demonstrations=demo,
         evaluation=evaluation,
-        seds_components=k,
+        seds_components=seds_components,
         description=desc,
         source=text,
         path=where,
     )
+    _check_goal(ctx, scene)
+    return scene
+
+
+def _check_goal(ctx: parse.Context, scene: Scene) -> None:
+    """The goal lies inside the limits and at least d_safe from every obstacle."""
+    goal, dsafe = scene.goal, scene.safety_distance
     if not scene.within_limits(goal)[0]:
         raise ctx.err("goal", f"goal {goal.tolist()} is outside the limits [lower, upper]")
-    if obstacles:
+    if scene.obstacles:
         gd = float(scene.min_distance(goal)[0])
         if gd < dsafe:
             raise ctx.err(
@@ -377,7 +223,6 @@ def parse_scene(text: str, where: str = "<string>") -> Scene:
                 f"the robot at the goal {goal.tolist()} is {gd:.4g} m from an obstacle, "
                 f"closer than safety_distance = {dsafe}",
             )
-    return scene
 
 
 def load_scene(name_or_path: str | Path) -> Scene:

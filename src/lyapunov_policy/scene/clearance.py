@@ -1,0 +1,357 @@
+"""Exact batched clearance of a translating robot to fixed convex obstacles (the paper's eq. 4).
+
+The robot at ``x`` meets obstacle ``O`` iff ``x`` lies in the Minkowski difference
+``C = O ⊕ (−R)``, so ``sd(R + x, O)`` is the signed distance from the point ``x`` to the polytope
+``C``: the Euclidean distance outside, minus the distance to the nearest facet inside (exactly
+EPA's penetration depth). See ``docs/scenes.md#clearance`` for why each kernel is exact.
+
+Two kernels with one contract — ``kernel(x (B, d)) -> (sd (B, J) m, normals (B, J, d))``,
+float64, unit normals pointing **from each obstacle to the robot**:
+
+* :class:`TranslationalClearance`: 2D and 3D, every feature of every obstacle at once;
+* :class:`PlanarClearance`: 2D only and several times faster (one edge per obstacle); its
+  plain-float twin :meth:`PlanarClearance.components_one` serves single positions (B = 1).
+
+:func:`clearance_for` returns the fastest exact kernel for a robot and its obstacles; it is
+what :attr:`~lyapunov_policy.scene.scene.Scene.fast_clearance` holds (the modulation, rollouts
+and control loops use it); :attr:`~lyapunov_policy.scene.scene.Scene.clearance` is the general
+kernel behind the scene-level queries and the trajectory optimiser (docs/scenes.md#clearance). Coal (:mod:`lyapunov_policy.scene.distance`) is the independent reference.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from lyapunov_policy.errors import GeometryError
+from lyapunov_policy.scene.hull import ConvexHull
+
+FloatArray = NDArray[np.float64]
+
+
+def minkowski_differences(robot: ConvexHull, obstacles: Sequence[ConvexHull]) -> list[ConvexHull]:
+    """The C-space obstacles ``C_j = O_j ⊕ (−R)`` (world frame) of a robot that keeps its
+    rotation: the robot's reference point at ``x`` overlaps ``O_j`` iff ``x`` lies in ``C_j``."""
+    d = robot.dimension
+    robot_pts = robot.vertices @ robot.rotation.T  # robot at the origin, world axes
+    out = []
+    for obs in obstacles:
+        diff = (obs.world_vertices[:, None, :] - robot_pts[None, :, :]).reshape(-1, d)
+        out.append(ConvexHull.of_points(diff, name=f"{obs.name}⊖robot"))
+    return out
+
+
+def _check_inputs(robot: ConvexHull, obstacles: Sequence[ConvexHull], kernel: str) -> None:
+    if not obstacles:
+        raise GeometryError(f"{kernel} needs at least one obstacle")
+    d = robot.dimension
+    for obs in obstacles:
+        if obs.dimension != d:
+            raise GeometryError(f"obstacle {obs.name!r} is {obs.dimension}D but the robot is {d}D")
+
+
+def _positions(positions: ArrayLike, d: int) -> FloatArray:
+    """(B, d) float64 positions from (B, d) or (d,); GeometryError for any other shape."""
+    x = np.asarray(positions, dtype=np.float64)
+    if x.ndim == 1:
+        x = x[None, :]
+    if x.ndim != 2 or x.shape[1] != d:
+        raise GeometryError(f"positions must have shape (B, {d}), got {x.shape}")
+    return x
+
+
+def _pad_rows(blocks: list[FloatArray], count: int) -> FloatArray:
+    """Stack per-obstacle feature blocks (m_j, ...) into (J, count, ...), padding each block by
+    repeating its first row (a duplicate never changes a min or a max)."""
+    out = []
+    for blk in blocks:
+        reps = np.repeat(blk[:1], count - len(blk), axis=0)
+        out.append(np.concatenate([blk, reps], axis=0))
+    return np.stack(out)
+
+
+class TranslationalClearance:
+    """Exact batched signed distance of a translating robot to fixed obstacles.
+
+    ``robot`` keeps its rotation; ``positions`` (B, d) are robot positions (the robot frame's
+    origin in the world). Each obstacle ``O_j`` becomes the Minkowski difference
+    ``C_j = O_j ⊕ (−R)`` once; a query is then a point-to-polytope distance: inside, minus the
+    distance to the nearest facet plane; outside, the distance to the nearest edge segment (or,
+    in 3D, triangle interior). Every feature of every obstacle is evaluated with a few matrix
+    products over (B, J·features); the winning feature's closest point is then recomputed
+    directly, so the result is exact to rounding (no |x|² − 2x·p + |p|² cancellation).
+    """
+
+    def __init__(self, robot: ConvexHull, obstacles: Sequence[ConvexHull]) -> None:
+        _check_inputs(robot, obstacles, "TranslationalClearance")
+        d = robot.dimension
+        self.dimension = d
+        self.robot = robot
+        self.obstacles = tuple(obstacles)
+        self.minkowski: list[ConvexHull] = minkowski_differences(robot, obstacles)
+        n_obs = len(obstacles)
+        # Facet planes n·x <= o: (J, F, d) and (J, F).
+        f_max = max(len(c.facet_offsets) for c in self.minkowski)
+        self._facet_n = _pad_rows([c.facet_normals for c in self.minkowski], f_max)
+        self._facet_o = _pad_rows([c.facet_offsets for c in self.minkowski], f_max)
+        # Edge segments p0 + t·e, t ∈ [0, 1]: (J, S, d).
+        edges = [_hull_edges(c) for c in self.minkowski]
+        s_max = max(len(e) for e in edges)
+        p0 = _pad_rows(
+            [c.vertices[e[:, 0]] for c, e in zip(self.minkowski, edges, strict=True)], s_max
+        )
+        p1 = _pad_rows(
+            [c.vertices[e[:, 1]] for c, e in zip(self.minkowski, edges, strict=True)], s_max
+        )
+        self._p0, self._e = p0, p1 - p0
+        self._ee = np.maximum(np.einsum("jsd,jsd->js", self._e, self._e), 1e-300)  # (J, S)
+        self._p0e = np.einsum("jsd,jsd->js", p0, self._e)
+        self._p0p0 = np.einsum("jsd,jsd->js", p0, p0)
+        # Flattened for matrix products: (d, J·S), (d, J·F).
+        self._p0_t = p0.reshape(-1, d).T.copy()
+        self._e_t = self._e.reshape(-1, d).T.copy()
+        self._fn_t = self._facet_n.reshape(-1, d).T.copy()
+        self._n_obs, self._s_max, self._f_max = n_obs, s_max, f_max
+        if d == 3:
+            self._init_triangles()
+
+    def _init_triangles(self) -> None:
+        """3D only: triangle interiors as a plane n·x = c and three in-plane inward edge
+        normals m_k with x·m_k >= q_k iff the projection of x onto the plane lies inside."""
+        tris = [c.vertices[c.simplices] for c in self.minkowski]  # (T_j, 3, 3)
+        t_max = max(len(t) for t in tris)
+        tri = _pad_rows(tris, t_max)  # (J, T, 3, 3)
+        tn = _pad_rows([c.facet_normals for c in self.minkowski], t_max)  # (J, T, 3)
+        self._tri_n = tn
+        self._tri_c = np.einsum("jtd,jtd->jt", tn, tri[:, :, 0])
+        ms, qs = [], []
+        for k in range(3):
+            a, b = tri[:, :, k], tri[:, :, (k + 1) % 3]
+            m = np.cross(tn, b - a)  # in-plane, inward for a counter-clockwise triangle
+            third = tri[:, :, (k + 2) % 3]
+            sign = np.sign(np.einsum("jtd,jtd->jt", m, third - a))[..., None]
+            m = m * sign
+            ms.append(m)
+            qs.append(np.einsum("jtd,jtd->jt", m, a))
+        self._tri_m_t = [m.reshape(-1, 3).T.copy() for m in ms]
+        self._tri_q = [q.reshape(-1) for q in qs]
+        self._tri_n_t = tn.reshape(-1, 3).T.copy()
+        self._t_max = t_max
+
+    def __call__(self, positions: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Signed distances (B, n_obstacles) in m and unit normals (B, n_obstacles, d) pointing
+        from each obstacle to the robot."""
+        x = _positions(positions, self.dimension)
+        b, j, d = len(x), self._n_obs, self.dimension
+        rows = np.arange(b)[:, None]
+        cols = np.arange(j)[None, :]
+        # Inside test and depth: the facet with the largest n·x − o.
+        viol = (x @ self._fn_t).reshape(b, j, self._f_max) - self._facet_o  # (B, J, F)
+        kf = np.argmax(viol, axis=2)  # (B, J)
+        depth = viol[rows, cols, kf]  # (B, J), <= 0 inside
+        # Nearest edge segment (squared distances by the expanded form, for selection only).
+        xe = (x @ self._e_t).reshape(b, j, self._s_max) - self._p0e  # (x − p0)·e
+        t = np.clip(xe / self._ee, 0.0, 1.0)
+        xx = np.einsum("bd,bd->b", x, x)[:, None, None]
+        xp = (x @ self._p0_t).reshape(b, j, self._s_max)
+        d2 = xx - 2.0 * xp + self._p0p0 - 2.0 * t * xe + t * t * self._ee  # (B, J, S)
+        ks = np.argmin(d2, axis=2)  # (B, J)
+        ts = t[rows, cols, ks]
+        closest = self._p0[cols, ks] + ts[..., None] * self._e[cols, ks]  # (B, J, d)
+        if d == 3:
+            h = (x @ self._tri_n_t).reshape(b, j, self._t_max) - self._tri_c  # signed height
+            inside_tri = np.ones(h.shape, dtype=bool)
+            for m_t, q in zip(self._tri_m_t, self._tri_q, strict=True):
+                inside_tri &= ((x @ m_t) - q).reshape(b, j, self._t_max) >= -1e-12
+            hf = np.where(inside_tri, np.abs(h), np.inf)
+            kt = np.argmin(hf, axis=2)
+            face_d = hf[rows, cols, kt]
+            seg_d = np.sqrt(np.maximum(d2[rows, cols, ks], 0.0))
+            use_face = face_d < seg_d
+            face_pt = x[:, None, :] - h[rows, cols, kt][..., None] * self._tri_n[cols, kt]
+            closest = np.where(use_face[..., None], face_pt, closest)
+        diff = x[:, None, :] - closest  # (B, J, d)
+        surf = np.sqrt(np.einsum("bjd,bjd->bj", diff, diff))
+        inside = depth <= 0.0
+        dist = np.where(inside, depth, surf)
+        facet_normal = self._facet_n[cols, kf]  # (B, J, d)
+        use_facet = inside | (surf < 1e-12)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            normal = np.where(use_facet[..., None], facet_normal, diff / surf[..., None])
+        return dist, normal
+
+    def min_distance(self, positions: ArrayLike) -> FloatArray:
+        """(B,) signed distance to the nearest obstacle."""
+        return self(positions)[0].min(axis=1)
+
+    def feature_tables(self) -> dict[str, FloatArray]:
+        """The padded feature arrays of the kernel, for compiled single-state twins
+        (:mod:`lyapunov_policy.deploy.fast_clearance`): facets ``fn`` (J, F, d), ``fo``
+        (J, F); segments ``p0``, ``e`` (J, S, d), ``ee``, ``p0e``, ``p0p0`` (J, S); in 3D the
+        triangles ``tri`` (J, T, 14) as (n, c, m_0, q_0, m_1, q_1, m_2, q_2) (2D: T = 0)."""
+        j, d = self._n_obs, self.dimension
+        if d == 3:
+            parts = [self._tri_n, self._tri_c[..., None]]
+            for m_t, q in zip(self._tri_m_t, self._tri_q, strict=True):
+                parts += [m_t.T.reshape(j, self._t_max, 3), q.reshape(j, self._t_max, 1)]
+            tri = np.concatenate(parts, axis=2)
+        else:
+            tri = np.zeros((j, 0, 14))
+        return {
+            "fn": self._facet_n,
+            "fo": self._facet_o,
+            "p0": self._p0,
+            "e": self._e,
+            "ee": self._ee,
+            "p0e": self._p0e,
+            "p0p0": self._p0p0,
+            "tri": np.ascontiguousarray(tri),
+        }
+
+
+class PlanarClearance:
+    """Exact batched signed distance of a translating 2D robot to convex obstacles.
+
+    Same call, conventions and result (to rounding, ~1e-16 m) as :class:`TranslationalClearance`
+    (the point x against each Minkowski difference C_j = O_j ⊕ (−R)), at a fraction of the
+    cost: one point-to-segment distance per obstacle, on the edge whose supporting line is the
+    most violated (``docs/scenes.md#clearance`` says why that edge holds the closest point).
+    Inside, the signed distance is the largest facet value (EPA's penetration depth). Where the
+    closest point lies inside an edge the normal is that edge's normal exactly, which stays
+    accurate at distances where x − p has lost its direction to rounding (≈ 1e-12 m).
+
+    :meth:`components` is the batched kernel, :meth:`components_one` its plain-float twin for
+    one position (same arithmetic, pinned by a twin-equals-batch test).
+    """
+
+    def __init__(self, robot: ConvexHull, obstacles: Sequence[ConvexHull]) -> None:
+        if robot.dimension != 2:
+            raise GeometryError(f"PlanarClearance is 2D only; the robot is {robot.dimension}D")
+        _check_inputs(robot, obstacles, "PlanarClearance")
+        self.dimension = 2
+        self.robot = robot
+        self.obstacles = tuple(obstacles)
+        self.minkowski: list[ConvexHull] = minkowski_differences(robot, obstacles)
+        polys = self.minkowski
+        n_obs = len(polys)
+        m_max = max(len(c.facet_offsets) for c in polys)
+        normals = np.zeros((n_obs, m_max, 2))
+        offsets = np.full((n_obs, m_max), np.inf)  # padding: never the most violated facet
+        p0 = np.zeros((n_obs, m_max, 2))
+        p1 = np.zeros((n_obs, m_max, 2))
+        for j, c in enumerate(polys):
+            m = len(c.facet_offsets)
+            normals[j, :m] = c.facet_normals
+            offsets[j, :m] = c.facet_offsets
+            seg = c.vertices[c.simplices]  # (m, 2, 2): facet k is the edge simplices[k]
+            p0[j, :m], p1[j, :m] = seg[:, 0], seg[:, 1]
+            p0[j, m:], p1[j, m:] = seg[0, 0], seg[0, 1]
+        self.n_obstacles = n_obs
+        self.facets = m_max
+        self.references = np.array([o.world_reference for o in self.obstacles])  # (J, 2)
+        self._nt = normals.reshape(-1, 2).T.copy()  # (2, J·M)
+        self._nx = normals[..., 0].ravel()
+        self._ny = normals[..., 1].ravel()
+        self._off = offsets.ravel()
+        self._p0x, self._p0y = p0[..., 0].ravel(), p0[..., 1].ravel()
+        e = (p1 - p0).reshape(-1, 2)
+        self._ex, self._ey = e[:, 0].copy(), e[:, 1].copy()
+        self._ee = np.maximum(np.einsum("kd,kd->k", e, e), 1e-300)
+        self._base = np.arange(n_obs) * m_max  # (J,) first flat facet of each obstacle
+        # Per obstacle: (n_x, n_y, offset, p0_x, p0_y, e_x, e_y, |e|²) of each real facet.
+        flat = np.column_stack(
+            [self._nx, self._ny, self._off, self._p0x, self._p0y, self._ex, self._ey, self._ee]
+        )
+        self._facet_lists = [
+            [tuple(row) for row in flat[j * m_max : j * m_max + len(c.facet_offsets)].tolist()]
+            for j, c in enumerate(polys)
+        ]
+
+    def __call__(self, positions: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Signed distances (B, J) in m and unit normals (B, J, 2), obstacle to robot."""
+        sd, nx, ny = self.components(_positions(positions, 2))
+        return sd, np.stack([nx, ny], axis=-1)
+
+    def components(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Signed distances (B, J) and the normal's x and y components (B, J) at x (B, 2)."""
+        b = len(x)
+        viol = x @ self._nt - self._off  # (B, J·M): n·x − offset per facet
+        k = viol.reshape(b, self.n_obstacles, self.facets).argmax(axis=2) + self._base  # (B, J)
+        mv = np.take_along_axis(viol, k, axis=1)  # (B, J) largest facet value
+        x0, x1 = x[:, :1], x[:, 1:2]  # (B, 1)
+        ex, ey = self._ex[k], self._ey[k]
+        rx, ry = x0 - self._p0x[k], x1 - self._p0y[k]
+        t = np.clip((rx * ex + ry * ey) / self._ee[k], 0.0, 1.0)
+        dx, dy = rx - t * ex, ry - t * ey  # x − closest point of that edge
+        dist = np.sqrt(dx * dx + dy * dy)
+        # Inside, or closest to the edge's interior: the normal is exactly the facet normal
+        # (x − closest point loses its direction to rounding at tiny distances).
+        facet = (mv <= 0.0) | ((t > 0.0) & (t < 1.0)) | (dist < 1e-12)
+        sd = np.where(mv <= 0.0, mv, dist)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            nx = np.where(facet, self._nx[k], dx / dist)
+            ny = np.where(facet, self._ny[k], dy / dist)
+        return sd, nx, ny
+
+    def components_one(self, x0: float, x1: float) -> list[tuple[float, float, float]]:
+        """:meth:`components` for one position in plain Python floats (B = 1 control loops,
+        where NumPy's per-call overhead would dominate): [(sd, n_x, n_y)] per obstacle."""
+        out = []
+        for facets in self._facet_lists:
+            best = -math.inf
+            f = facets[0]
+            for g in facets:
+                v = g[0] * x0 + g[1] * x1 - g[2]
+                if v > best:
+                    best, f = v, g
+            _, _, _, px, py, ex, ey, ee = f
+            rx, ry = x0 - px, x1 - py
+            t = (rx * ex + ry * ey) / ee
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            dx, dy = rx - t * ex, ry - t * ey
+            dist = math.sqrt(dx * dx + dy * dy)
+            if best <= 0.0 or 0.0 < t < 1.0 or dist < 1e-12:
+                out.append((best if best <= 0.0 else dist, f[0], f[1]))
+            else:
+                out.append((dist, dx / dist, dy / dist))
+        return out
+
+    def min_distance(self, positions: ArrayLike) -> FloatArray:
+        """(B,) signed distance to the nearest obstacle, m."""
+        return self(positions)[0].min(axis=1)
+
+    def facet_table(self) -> tuple[FloatArray, NDArray[np.int64]]:
+        """The facets of :meth:`components_one` as arrays, for compiled twins
+        (:mod:`lyapunov_policy.deploy.fast_clearance`): (J, M, 8) rows (n_x, n_y, offset,
+        p0_x, p0_y, e_x, e_y, |e|²) and the real facet count of each obstacle (J,)."""
+        counts = np.array([len(f) for f in self._facet_lists], dtype=np.int64)
+        table = np.zeros((self.n_obstacles, self.facets, 8))
+        for j, facets in enumerate(self._facet_lists):
+            table[j, : counts[j]] = facets
+        return table, counts
+
+
+#: The exact batched clearance kernels (same call, same conventions).
+Clearance = TranslationalClearance | PlanarClearance
+
+
+def clearance_for(robot: ConvexHull, obstacles: Sequence[ConvexHull]) -> Clearance:
+    """The fastest exact kernel for ``robot`` translating among ``obstacles`` (at least one):
+    :class:`PlanarClearance` in 2D, :class:`TranslationalClearance` in 3D."""
+    if robot.dimension == 2:
+        return PlanarClearance(robot, obstacles)
+    return TranslationalClearance(robot, obstacles)
+
+
+def _hull_edges(hull: ConvexHull) -> NDArray[np.intp]:
+    """Unique vertex-index pairs of the hull's edges (2D: polygon sides; 3D: triangle edges)."""
+    s = hull.simplices
+    if hull.dimension == 2:
+        e = s
+    else:
+        e = np.vstack([s[:, [0, 1]], s[:, [1, 2]], s[:, [2, 0]]])
+    e = np.sort(e, axis=1)
+    return np.unique(e, axis=0)

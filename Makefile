@@ -15,21 +15,28 @@ $(BIN)/.installed: pyproject.toml constraints.txt
 install: $(BIN)/.installed
 
 run: $(BIN)/.installed
-	$(BIN)/lyapunov-policy reproduce hallway -o $(OUT)
+	$(BIN)/lyapunov-policy reproduce hallway --outdir $(OUT)
 
 # The Meca500 shelf experiment (about 30 min on 2 cores); the MSE box plot includes the 2D scenes
-# whose results exist (make run, and `lyapunov-policy reproduce cross -o results/cross`).
+# whose results exist (make run, and `lyapunov-policy reproduce cross --outdir results/cross`).
 shelf: $(BIN)/.installed
-	MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/lyapunov-policy reproduce shelf -o results/shelf \
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/lyapunov-policy reproduce shelf --outdir results/shelf \
 		--mse-from $(wildcard results/hallway results/cross)
 
 lint: $(BIN)/.installed
-	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks examples
+	$(BIN)/ruff format --check src tests benchmarks examples
 	$(BIN)/mypy src/lyapunov_policy
 
 test: lint
 	$(BIN)/python -m pytest -q
+
+# API reference from the docstrings (pdoc) -> docs/api/ (not committed).
+docs: $(BIN)/.installed
+	$(BIN)/pdoc -o docs/api lyapunov_policy lyapunov_policy.scene lyapunov_policy.demos \
+		lyapunov_policy.learning lyapunov_policy.avoidance lyapunov_policy.evaluation \
+		lyapunov_policy.guarantees lyapunov_policy.arm lyapunov_policy.deploy \
+		lyapunov_policy.control lyapunov_policy.plotting lyapunov_policy.experiments
 
 # Performance checks (minutes; run on a quiet machine, results go to BENCHMARKS.md).
 bench: $(BIN)/.installed
@@ -41,4 +48,4 @@ bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/bench_arm_trajopt.py
 	$(BIN)/python benchmarks/bench_certify.py
 
-.PHONY: install run shelf lint test bench
+.PHONY: install run shelf lint test bench docs

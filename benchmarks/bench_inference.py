@@ -14,6 +14,7 @@ timed (the cost does not depend on the weights).
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import platform
 import statistics
@@ -117,6 +118,31 @@ def main() -> None:
         "NumPy V only float64": throughput(lambda: policy.value(xb), n),
     }
 
+    # -- the FLOP floor: NumPy's matmul rate on the network's own hidden sizes ---------------------
+    widths = [d, *policy.hidden]
+    macs = sum(a * b for a, b in itertools.pairwise(widths)) + widths[-1]  # forward (+ output)
+    macs += sum(a * b for a, b in itertools.pairwise(widths))  # backward (input gradient)
+    flop_per_state = 2 * macs
+    h = policy.hidden[0]
+    a32 = np.random.default_rng(1).standard_normal((4096, h)).astype(np.float32)
+    w32 = np.random.default_rng(2).standard_normal((h, h)).astype(np.float32)
+    o32 = np.empty_like(a32)
+    gflops = (
+        throughput(lambda: [np.matmul(a32, w32, out=o32) for _ in range(50)], 50)
+        * (2 * 4096 * h * h)
+        / 1e9
+    )
+    floor = gflops * 1e9 / flop_per_state  # states/s if every FLOP ran at the matmul rate
+    fast_rate = None
+    try:
+        from lyapunov_policy.deploy.fast import FastLyapunov
+
+        fast = FastLyapunov(policy, "float32")
+        fast_rate = throughput(lambda: fast.value_and_gradient(xb), n)
+        batch["compiled V+∇V float32 (deploy.fast.FastLyapunov)"] = fast_rate
+    except ImportError:
+        pass
+
     print(
         f"# bench_inference: {platform.processor() or platform.machine()}, "
         f"{os.cpu_count()} CPUs, torch {torch.__version__} ({torch.get_num_threads()} threads), "
@@ -135,6 +161,15 @@ def main() -> None:
     for name, rate in batch.items():
         target = ">= 1e6 /s" if "V+∇V" in name else ""
         print(f"| {name} | {rate:.3g} | {rate / base_b:.1f}x | {target} |")
+    print(
+        f"\n| FLOP floor | value |\n|---|---:|\n| NumPy float32 matmul ({4096}x{h} @ {h}x{h}) "
+        f"| {gflops:.1f} GFLOP/s |\n| FLOP per state (fwd + bwd MACs x 2) | {flop_per_state} |"
+        f"\n| floor | {floor:.3g} states/s |"
+    )
+    f32 = batch["NumPy V+∇V float32"]
+    print(f"| NumPy V+∇V float32 | {f32 / floor:.0%} of the floor |")
+    if fast_rate is not None:
+        print(f"| compiled V+∇V float32 | {fast_rate / floor:.0%} of the floor (target >= 70%) |")
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ ROOT = "lyapunov_policy"
 
 # Pipeline order; the small cross-cutting modules at the top of the package come first.
 STAGES = (
-    ("_version", "errors", "settings", "files", "numerics", "parallel", "policy"),
+    ("_version", "errors", "limits", "log", "settings", "files", "numerics", "parallel", "policy"),
     ("scene",),
     ("demos",),
     ("learning",),

@@ -78,3 +78,23 @@ class ExportError(LyapunovPolicyError, ValueError):
 
 class StateError(LyapunovPolicyError, ValueError):
     """A state given to a deployed policy is unusable (wrong shape, NaN or infinite values)."""
+
+
+class OutputError(LyapunovPolicyError, ValueError):
+    """An output path is unusable (empty, a directory where a file is wanted, under a regular
+    file, not writable, the same file as an input) or writing it failed (a full disk)."""
+
+
+class SceneMismatchError(ModelFileError):
+    """A policy is used with a scene it was not trained for (another goal or dimension); the
+    message says what differs and how to override (``--scene-mismatch ok``)."""
+
+
+class SceneMismatchWarning(UserWarning):
+    """A policy is used with a scene whose geometry differs from the one it was trained on
+    (same goal and dimension: allowed, but the training guarantees may not carry over)."""
+
+
+class MediaFormatError(LyapunovPolicyError, ValueError):
+    """A figure or animation path has a suffix the writer does not know (names the suffix and
+    the accepted ones)."""

@@ -14,7 +14,9 @@ say): once per worker process, not once per item. Three back ends:
 ``init``, ``solve``, ``init_args`` and the items must be picklable for the parallel back ends
 (module-level functions, or :func:`functools.partial` of them). Workers ignore SIGINT: Ctrl-C is
 the parent's, which cancels the queued work, does not wait for running chunks and re-raises;
-an exception raised by ``solve`` does the same.
+an exception raised by ``solve`` does the same. Pool workers die with their parent: a watchdog
+thread in each exits the worker within :data:`WATCHDOG_PERIOD` s of the parent's death (a
+``kill -9`` of the parent would otherwise orphan them, each holding its planner, for good).
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ R = TypeVar("R")  # a result
 
 #: Most items per chunk by default: small chunks keep every worker busy to the end.
 MAX_CHUNK = 16
+#: s between a pool worker's checks that its parent still runs.
+WATCHDOG_PERIOD = 0.5
 
 
 def available_cpus() -> int:
@@ -140,7 +144,20 @@ def _pool_init(init: Callable[..., Any], init_args: tuple[Any, ...]) -> None:
 
     # Ctrl-C is the parent's to handle (it cancels the pool); workers would only print tracebacks.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _start_watchdog(os.getppid())
     _POOL_STATE[:] = [init(*init_args)]
+
+
+def _start_watchdog(parent: int) -> None:
+    """Exit this worker as soon as ``parent`` is gone (it is then re-parented: getppid changes)."""
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(WATCHDOG_PERIOD)
+        os._exit(1)  # no cleanup to do: the state is this worker's alone
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
 
 
 def _pool_chunk(solve: Callable[[Any, Any], Any], chunk: Sequence[Any]) -> list[Any]:
@@ -218,9 +235,9 @@ def _run_dask(
 ) -> None:
     try:
         from distributed import Client, as_completed
-    except ImportError:  # pragma: no cover - dask is a dependency
+    except ImportError:  # pragma: no cover - exercised where the extra is absent
         raise CollectionError(
-            "scheduler=... needs Dask distributed: pip install 'dask[distributed]'"
+            "scheduler=... needs Dask distributed: pip install 'lyapunov-policy[distributed]'"
         ) from None
     own = not isinstance(scheduler, Client)
     try:
@@ -243,4 +260,4 @@ def _run_dask(
             client.close()
 
 
-__all__ = ["MAX_CHUNK", "available_cpus", "default_chunk_size", "run_parallel"]
+__all__ = ["MAX_CHUNK", "WATCHDOG_PERIOD", "available_cpus", "default_chunk_size", "run_parallel"]

@@ -208,7 +208,7 @@ def test_rendering_and_gif(setup, tmp_path) -> None:
     except SimulationError as exc:
         pytest.skip(f"no headless OpenGL backend here: {exc}")
     path = tmp_path / "rollout.gif"
-    frames = render_rollout(sim, res, path, frames=5)
+    frames = render_rollout(sim, res, path, frames=5, size=None)  # the simulator's own size
     assert len(frames) == 5 and frames[0].shape == (120, 160, 3)
     assert frames[0].std() > 5  # not a blank image
     assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).max() > 0  # the arm moved

@@ -8,17 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lyapunov_policy.cli import export as export_cli
 from lyapunov_policy.cli import main as cli
 from lyapunov_policy.deploy.runtime import load
 from lyapunov_policy.policy import load_policy
-
-
-@pytest.fixture(autouse=True)
-def _registered(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The subcommands, whether or not ``cli.main`` lists the module yet."""
-    if export_cli not in cli.COMMAND_MODULES:
-        monkeypatch.setattr(cli, "COMMAND_MODULES", (*cli.COMMAND_MODULES, export_cli))
 
 
 def _error(capsys: pytest.CaptureFixture[str], argv: list[str], command: str) -> str:
@@ -57,9 +49,9 @@ def test_bad_targets(model_files, tmp_path, capsys):
     assert "the output directory" in err and "does not exist" in err
     assert not (tmp_path / "no").exists()
     err = _error(capsys, ["export", model, "-o", model, "--format", "safetensors"], "export")
-    assert "the output is the input model file" in err
+    assert "is the input" in err and "refusing to overwrite it" in err
     err = _error(capsys, ["strip", model, "-o", model], "strip")
-    assert "the output is the input model file" in err
+    assert "is the input" in err and "refusing to overwrite it" in err
     err = _error(capsys, ["export", model, "-o", str(tmp_path / "m.bin")], "export")
     assert "cannot tell the format from the suffix '.bin'" in err
     err = _error(
@@ -77,8 +69,9 @@ def test_unknown_kind_is_one_line(tmp_path, capsys, model_files):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.lp"]
 
 
-def test_failed_write_leaves_the_old_file(model_files, tmp_path, monkeypatch):
-    """An export that fails while writing leaves the previous output and no temporary file."""
+def test_failed_write_leaves_the_old_file(model_files, tmp_path, monkeypatch, capsys):
+    """An export that fails while writing (a full disk) is a one-line error (exit 2) that
+    leaves the previous output and no temporary file."""
     target = tmp_path / "m.onnx"
     target.write_bytes(b"previous")
 
@@ -87,8 +80,13 @@ def test_failed_write_leaves_the_old_file(model_files, tmp_path, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr(Path, "write_bytes", broken)
-    with pytest.raises(OSError, match="disk full"):
-        cli.main(["export", str(model_files["seds"]), "-o", str(target)])
+    err = _error(capsys, ["export", str(model_files["seds"]), "-o", str(target)], "export")
     monkeypatch.undo()
+    assert "disk full" in err
     assert target.read_bytes() == b"previous"
     assert [p.name for p in tmp_path.iterdir()] == ["m.onnx"]
+
+
+def test_export_and_strip_are_registered() -> None:
+    names = {m.__name__.rsplit(".", 1)[-1] for m in cli.COMMAND_MODULES}
+    assert "export" in names

@@ -13,10 +13,12 @@ import numpy as np
 import pytest
 from safetensors.numpy import save_file
 
+from lyapunov_policy import parse_scene
+from lyapunov_policy.avoidance.modulation import ModulatedPolicy
 from lyapunov_policy.deploy.bundle import read_bundle, write_bundle, write_bundle_state
 from lyapunov_policy.deploy.runtime import RuntimePolicy, load
 from lyapunov_policy.errors import ModelFileError, StateError
-from lyapunov_policy.policy import load_policy, read_policy_file
+from lyapunov_policy.policy import AttractorPolicy, SpeedProfile, load_policy, read_policy_file
 from tests.deploy.conftest import KINDS, SCENE_3D_TEXT, states
 
 BLOCKED = ("torch", "casadi", "coal")
@@ -160,3 +162,21 @@ def test_bad_states(model_files, kind):
         runtime.velocity_and_value(x)
     with pytest.raises(StateError, match=r"expected positions of shape \(B, 2\)"):
         runtime(np.zeros((4, 3)))
+
+
+def test_3d_modulation_without_coal(tmp_path):
+    """3D clearance is closed-form too: a modulated 3D policy runs with coal unimportable."""
+    scene = parse_scene(SCENE_3D_TEXT, where="deploy3d")
+    speed = SpeedProfile.for_scene(scene.velocity_limit, scene.scale)
+    policy = ModulatedPolicy(AttractorPolicy(scene.goal, speed), scene)
+    path = policy.save(tmp_path / "m3.lp")
+    x = np.array([[0.3, 0.5, 0.5], [0.2, 0.2, 0.2], [0.45, 0.5, 0.68]])
+    script = (
+        f"import sys\nfor m in {BLOCKED!r}: sys.modules[m] = None\n"
+        "import numpy as np\nfrom lyapunov_policy.deploy.runtime import load\n"
+        f"np.save({str(tmp_path / 'v.npy')!r}, load({str(path)!r})(np.array({x.tolist()})))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    np.testing.assert_array_equal(np.load(tmp_path / "v.npy"), policy(x))
+    assert not np.allclose(policy(x), policy.nominal(x))  # the modulation acted

@@ -649,7 +649,7 @@ FLAT_NAMES = {
     "end_tolerance", "max_speed", "taper_radius", "dtype", "threads", "workspace_points",
     "workspace_box", "workspace_pad", "workspace_delta", "goal_radius", "guide_points",
     "guide_box", "guide_pad", "guide_lookahead", "guide_delta", "guide_weight", "guide_hard",
-    "guide_positivity",
+    "guide_positivity", "checkpoint_every",
 }  # fmt: skip
 
 

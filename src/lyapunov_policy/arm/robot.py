@@ -18,6 +18,7 @@ Shapes are batch first: q (B, n) in rad, positions (B, 3) in m, transforms (B, .
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -130,6 +131,43 @@ class RobotModel:
         if payload_rotation is None:
             payload_rotation = self.flange(np.zeros(self.n_joints))[:3, :3]
         self.payload_rotation = np.asarray(payload_rotation, dtype=np.float64).reshape(3, 3)
+
+    @classmethod
+    def from_urdf(
+        cls,
+        path: str | Path,
+        base_link: str | None = None,
+        tip_link: str | None = None,
+        payload: Payload | None = None,
+        mesh_margin: float = 0.0,
+        *,
+        package_dirs: tuple[str | Path, ...] = (),
+        base_pose: ArrayLike | None = None,
+        rest: ArrayLike | None = None,
+        payload_rotation: ArrayLike | None = None,
+        free_yaw: bool = False,
+        max_hull_vertices: int | None = None,
+    ) -> RobotModel:
+        """The arm of a URDF file from ``base_link`` (default: the root) to ``tip_link``
+        (default: the one end link), read by :func:`lyapunov_policy.arm.urdf.read_urdf`: joint
+        table, limits and speeds, the hull of each link's collision geometry inflated by
+        ``mesh_margin`` (m, at most ``max_hull_vertices`` vertices, default 32). The flange is
+        the tip link's frame; ``payload`` is in it (default: a 2 cm cube at its origin). ``rest``
+        defaults to 0 where inside the limits (else mid-range), ``payload_rotation`` to the
+        flange orientation at ``rest``. See docs/robots.md."""
+        from lyapunov_policy.arm.urdf import default_rest, read_urdf
+
+        chain = read_urdf(
+            path, base_link, tip_link, mesh_margin, package_dirs, base_pose, max_hull_vertices
+        )
+        joints = [Joint(*row) for row in chain.joints]
+        held = Payload(np.full(3, 0.02), np.zeros(3)) if payload is None else payload
+        q0 = default_rest(chain) if rest is None else np.asarray(rest, dtype=np.float64)
+        args = (chain.name, joints, list(chain.links), held, chain.T_world_base)
+        robot = cls(*args, list(chain.link_names), payload_rotation, q0, free_yaw)
+        if payload_rotation is None:
+            robot = cls(*args, list(chain.link_names), robot.flange(q0)[:3, :3], q0, free_yaw)
+        return robot
 
     @property
     def n_joints(self) -> int:

@@ -44,7 +44,8 @@ from lyapunov_policy.avoidance.settings import (
 )
 from lyapunov_policy.avoidance.single import SingleModulation
 from lyapunov_policy.avoidance.step_bound import STEP_FLOOR, StepBound, bound_step, step_faces
-from lyapunov_policy.errors import GeometryError, ModelFileError
+from lyapunov_policy.errors import GeometryError, ModelFileError, SceneError, SettingsError
+from lyapunov_policy.limits import MAX_SCENE_FILE_BYTES
 from lyapunov_policy.policy import Policy, policy_class
 from lyapunov_policy.scene.clearance import PlanarClearance
 from lyapunov_policy.scene.scene import Scene, parse_scene
@@ -102,6 +103,7 @@ class ModulatedPolicy(Policy):
         self.scene = scene
         self.settings = build_settings(ModulationSettings, settings, **overrides)
         self.goal = policy.goal
+        self.trained_on = policy.trained_on
         self._distances = clearance_kernel(scene)
         self._references = reference_points(scene, self.settings.references)  # (J, d)
         self._velocity_limit = np.asarray(scene.velocity_limit, dtype=np.float64)
@@ -153,13 +155,13 @@ class ModulatedPolicy(Policy):
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Modulated velocities (B, d), V (B,) and signed distances (B, n_obs) at x (B, d); V and
         the nominal velocity come from one call when the inner policy offers
-        ``velocity_and_value`` (a network's gradient pass yields V for free)."""
-        u, value = self.policy.velocity_and_value(x)
+        ``batch_velocity_and_value`` (a network's gradient pass yields V for free)."""
+        u, value = self.policy.batch_velocity_and_value(x)
         v, sd = self._modulated(x, u)
         return v, value, sd
 
-    def velocity_and_value(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Modulated velocities (B, d) and V (B,) at positions x (B, d)."""
+    def batch_velocity_and_value(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Modulated velocities (B, d) and V (B,) at positions x (B, d), unchecked."""
         v, value, _ = self.velocity_value_and_distances(x)
         return v, value
 
@@ -258,20 +260,50 @@ class ModulatedPolicy(Policy):
 
     @classmethod
     def from_state(cls, tensors: dict[str, FloatArray], config: dict[str, Any]) -> Policy:
-        kind = config["inner_kind"]
+        """The wrapper of a model file: the inner policy (checked by its own class), the
+        embedded scene (parsed and checked as a scene file) and the settings, each error a
+        :class:`ModelFileError` naming the field."""
+        kind = config.get("inner_kind")
+        if not isinstance(kind, str):
+            raise ModelFileError("config field 'inner_kind' must name a policy kind")
         try:
             inner_cls = policy_class(kind)
         except ModelFileError as exc:
             raise ModelFileError(f"the modulated policy wraps a policy of {exc}") from None
+        inner_config = config.get("inner_config")
+        if not isinstance(inner_config, dict):
+            raise ModelFileError("config field 'inner_config' must be a table")
         inner_tensors = {
             k[len("inner.") :]: v for k, v in tensors.items() if k.startswith("inner.")
         }
-        inner = inner_cls.from_state(inner_tensors, config["inner_config"])
-        if not config.get("scene"):
-            raise ModelFileError("the modulated policy file carries no scene")
-        scene = parse_scene(config["scene"], where=config.get("scene_path") or "<model file>")
-        settings = settings_from_dict(ModulationSettings, config.get("settings", {}))
-        return cls(inner, scene, settings)
+        try:
+            inner = inner_cls.from_state(inner_tensors, inner_config)
+        except ModelFileError as exc:
+            raise ModelFileError(f"inner {kind} policy: {exc}") from None
+        text, where = config.get("scene"), config.get("scene_path") or "<model file>"
+        if not isinstance(text, str) or not text or not isinstance(where, str):
+            raise ModelFileError(
+                "the modulated policy file carries no scene (config field 'scene')"
+            )
+        if len(text) > MAX_SCENE_FILE_BYTES:
+            raise ModelFileError(
+                f"config field 'scene': {len(text)} characters, the limit is {MAX_SCENE_FILE_BYTES}"
+            )
+        try:
+            scene = parse_scene(text, where=where)
+        except (SceneError, GeometryError) as exc:
+            raise ModelFileError(f"config field 'scene' (the embedded scene): {exc}") from None
+        raw = config.get("settings", {})
+        try:
+            if not isinstance(raw, dict):
+                raise SettingsError("must be a table")
+            settings = settings_from_dict(ModulationSettings, raw)
+        except SettingsError as exc:
+            raise ModelFileError(f"config field 'settings': {exc}") from None
+        try:
+            return cls(inner, scene, settings)
+        except GeometryError as exc:
+            raise ModelFileError(f"config field 'scene' (the embedded scene): {exc}") from None
 
 
 def avoid(policy: Policy, scene: Scene, **settings: Any) -> ModulatedPolicy:

@@ -5,7 +5,13 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from lyapunov_policy.cli._conventions import scene_help, summarize
+from lyapunov_policy.cli._outputs import check_outputs
+from lyapunov_policy.cli._types import bounded_int as _bounded_int
+from lyapunov_policy.cli._types import non_negative_int as _non_negative_int
 from lyapunov_policy.cli._types import positive_int as _positive_int
+from lyapunov_policy.cli._types import workers as _workers
+from lyapunov_policy.limits import MAX_VIA_POINTS
 
 
 def _cmd_collect(args: argparse.Namespace) -> int:
@@ -13,6 +19,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from lyapunov_policy.demos.trajopt import trajopt_settings
     from lyapunov_policy.scene.scene import load_scene
 
+    check_outputs([("--output", args.output, "file")], [args.scene])
     scene = load_scene(args.scene)
     settings = trajopt_settings(via_points=args.via_points, formulation=args.formulation)
     demos = collect(
@@ -32,6 +39,19 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         f"{meta['via_points']} via points; {timing['wall_time']:.1f} s wall, median IPOPT "
         f"{1e3 * timing['solve_time_median']:.0f} ms / {timing['iterations_median']:.0f} it)"
     )
+    summarize(
+        args,
+        {
+            "scene": scene.name,
+            "output": str(path),
+            "demonstrations": demos.n_trajectories,
+            "starts": meta["n_starts"],
+            "failed": meta["n_failed"],
+            "dt": demos.dt,
+            "via_points": meta["via_points"],
+            "timing": timing,
+        },
+    )
     return 0
 
 
@@ -39,6 +59,7 @@ def _cmd_plot_demos(args: argparse.Namespace) -> int:
     from lyapunov_policy.demos.dataset import load_demonstrations
     from lyapunov_policy.plotting.demos import save_demonstrations_plot, scene_of
 
+    check_outputs([("--output", args.output, "file")], [args.demos])
     demos = load_demonstrations(args.demos)
     scene = scene_of(demos, where=str(args.demos))
     most = None if args.max_trajectories == 0 else args.max_trajectories
@@ -46,6 +67,7 @@ def _cmd_plot_demos(args: argparse.Namespace) -> int:
         demos, args.output, scene, arrows=not args.no_arrows, max_trajectories=most
     )
     print(f"wrote {path} ({demos.n_trajectories} demonstrations)")
+    summarize(args, {"output": str(path), "demonstrations": demos.n_trajectories})
     return 0
 
 
@@ -60,18 +82,21 @@ def register(sub: Any) -> None:
         "grid, verify each solution with coal, and save the verified ones as a .npz dataset. "
         "Failed starts are listed on stderr and in the dataset's metadata.",
     )
-    p.add_argument("scene", help="built-in scene name (hallway, cross) or path to a .toml file")
+    p.add_argument("scene", help=scene_help())
     p.add_argument("-o", "--output", required=True, help="dataset to write (.npz)")
-    p.add_argument("--workers", type=_positive_int, help="processes (default: all CPUs)")
+    p.add_argument("--workers", type=_workers, help="processes (default: all CPUs)")
     p.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://host:8786")
     p.add_argument("--limit", type=_positive_int, help="solve only K evenly spread starts")
-    p.add_argument("--via-points", type=_positive_int, help="N (default: the scene's)")
+    p.add_argument(
+        "--via-points",
+        type=_bounded_int(1, MAX_VIA_POINTS),
+        help="N (default: the scene's)",
+    )
     p.add_argument(
         "--formulation",
         choices=FORMULATIONS,
         help="clearance over whole segments (default) or only at via points",
     )
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_collect)
 
     q = sub.add_parser(
@@ -85,7 +110,7 @@ def register(sub: Any) -> None:
     q.add_argument("--no-arrows", action="store_true", help="lines only")
     q.add_argument(
         "--max-trajectories",
-        type=int,
+        type=_non_negative_int,
         default=MAX_TRAJECTORIES,
         help=f"draw at most this many, evenly spread (default {MAX_TRAJECTORIES}; 0: all)",
     )

@@ -5,29 +5,67 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Any
 
-from lyapunov_policy.cli._types import Subparsers
-from lyapunov_policy.cli._types import non_negative_int as _non_negative_int
+from lyapunov_policy.cli._conventions import (
+    add_avoidance_arguments,
+    add_outdir,
+    modulation_given,
+    modulation_overrides,
+    scene_help,
+    summarize,
+)
+from lyapunov_policy.cli._outputs import check_outputs
+from lyapunov_policy.cli._types import Subparsers, bounded_int, choice_list
+from lyapunov_policy.cli._types import epochs as _epochs
+from lyapunov_policy.cli._types import positive_int as _positive_int
+from lyapunov_policy.cli._types import seconds as _seconds
+from lyapunov_policy.cli._types import seed as _seed
+from lyapunov_policy.cli._types import workers as _workers
+from lyapunov_policy.cli.rollout import EXIT_FAILED, EXIT_HELP, add_scene_mismatch, failure_line
+
+#: Most refinement rounds and certificate splits ``reproduce --guarantees`` accepts.
+MAX_ROUNDS = 1000
+MAX_DEPTH = 12
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from lyapunov_policy.demos.dataset import load_demonstrations
+    from lyapunov_policy.errors import SettingsError
     from lyapunov_policy.evaluation.evaluate import evaluate
     from lyapunov_policy.files import write_text
     from lyapunov_policy.policy import load_policy
     from lyapunov_policy.scene.scene import load_scene
 
+    check_outputs([("--output", args.output, "file")], [args.model, args.demos, args.scene])
+    tuned = modulation_given(args)
+    if tuned and not args.avoid:
+        raise SettingsError(f"{', '.join(tuned)} only apply with --avoid")
     policy = load_policy(args.model)
     scene = load_scene(args.scene)
     demos = load_demonstrations(args.demos)
-    ev = evaluate(policy, scene, demos, avoid=args.avoid, max_grid_starts=args.max_grid_starts)
+    ev = evaluate(
+        policy,
+        scene,
+        demos,
+        avoid=args.avoid,
+        modulation=modulation_overrides(args),
+        max_grid_starts=args.max_grid_starts,
+        allow_scene_mismatch=args.scene_mismatch == "ok",
+    )
     text = json.dumps(ev.as_dict(), indent=2)
+    summarize(args, ev.as_dict())
     if args.output:
         write_text(args.output, text)
         print(f"wrote {args.output}")
-    else:
+    elif not args.json:  # --json prints the same object
         print(text)
+    f = ev.failures()
+    failed = failure_line(f["runs"], f["collided"], f["not_reached"])
+    if failed:
+        print(failed, file=sys.stderr)
+        return EXIT_FAILED
     return 0
 
 
@@ -41,7 +79,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         lyap["epochs"] = args.epochs
     if args.time_budget is not None:
         lyap["time_budget"] = args.time_budget
-    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    check_outputs([("--outdir", args.outdir, "directory")], [args.scene])
+    methods = args.methods
     scene = load_scene(args.scene)
     common: dict[str, Any] = {
         "force": args.force,
@@ -51,6 +90,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "lyapunov": lyap,
         "methods": methods,
+        "modulation": modulation_overrides(args),
     }
     if scene.dimension == 3:  # the arm experiment (Meca500): trajopt in joint space, simulation
         from lyapunov_policy.experiments.reproduce_arm import reproduce_arm
@@ -61,26 +101,44 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             )
         arm = reproduce_arm(
             scene,
-            args.output,
+            args.outdir,
             **common,
             demos=args.demos,
             random_starts=args.random_starts,
             mse_from=tuple(args.mse_from),
         )
         print(f"report: {arm.outdir / 'report.md'}")
+        _summarize_reproduce(args, arm)
         return 0
     if args.demos is not None or args.mse_from:
         raise LyapunovPolicyError("--demos and --mse-from are options of the 3D arm experiment")
     result = reproduce(
         scene,
-        args.output,
+        args.outdir,
         **common,
         guarantees=args.guarantees,
         refine={} if args.refine_rounds is None else {"rounds": args.refine_rounds},
         certify={} if args.certify_depth is None else {"depth": args.certify_depth},
     )
     print(f"report: {result.outdir / 'report.md'}")
+    _summarize_reproduce(args, result)
     return 0
+
+
+def _summarize_reproduce(args: argparse.Namespace, result: Any) -> None:
+    m = result.metrics
+    summarize(
+        args,
+        {
+            "scene": m.get("scene"),
+            "outdir": str(result.outdir),
+            "report": str(result.outdir / "report.md"),
+            "metrics": str(result.outdir / "metrics.json"),
+            "models": m.get("models"),
+            "wall_times_s": m.get("wall_times_s"),
+            "files": [str(f) for f in result.files],
+        },
+    )
 
 
 def _cmd_plot_mse(args: argparse.Namespace) -> int:
@@ -88,10 +146,12 @@ def _cmd_plot_mse(args: argparse.Namespace) -> int:
     from lyapunov_policy.plotting.evaluation import mse_boxplot
     from lyapunov_policy.plotting.scene import save_figure
 
+    check_outputs([("--output", args.output, "file")], args.outdirs)
     errors = dict(load_unit_mse(d) for d in args.outdirs)
     fig, _ = mse_boxplot(errors, title="Unit-vector MSE per method and scene")
     save_figure(fig, args.output)
     print(f"wrote {args.output}")
+    summarize(args, {"output": str(args.output), "scenes": sorted(errors)})
     return 0
 
 
@@ -99,28 +159,41 @@ def register(sub: Subparsers) -> None:
     p = sub.add_parser(
         "evaluate",
         help="evaluate a policy: convergence, collisions, Lyapunov conditions, prediction error",
+        description="Evaluate a policy against validation demonstrations on a scene (rollouts "
+        "from the validation starts and a dense grid). " + EXIT_HELP,
     )
     p.add_argument("model", help="policy file (.lp)")
     p.add_argument("demos", help="validation demonstrations (.npz)")
-    p.add_argument("--scene", required=True, help="scene name or TOML path")
+    p.add_argument("--scene", required=True, help=scene_help())
     p.add_argument("--avoid", action="store_true", help="wrap the policy in obstacle avoidance")
-    p.add_argument("--max-grid-starts", type=int, default=None, help="subsample the dense grid")
+    p.add_argument(
+        "--max-grid-starts", type=_positive_int, default=None, help="subsample the dense grid"
+    )
     p.add_argument("-o", "--output", help="write the metrics JSON here (default: print)")
+    add_scene_mismatch(p)
+    add_avoidance_arguments(p, "with --avoid")
     p.set_defaults(func=_cmd_evaluate)
 
     r = sub.add_parser(
         "reproduce",
         help="the whole experiment: demonstrations, both methods, metrics, figures, report",
     )
-    r.add_argument("scene", help="scene name (hallway, cross, shelf) or TOML path")
-    r.add_argument("-o", "--output", required=True, help="output directory")
+    r.add_argument("scene", help=scene_help())
+    add_outdir(r, "output directory (report.md, metrics.json, models, figures)")
     r.add_argument("--force", action="store_true", help="redo every stage instead of reusing files")
-    r.add_argument("--workers", type=int, default=None, help="trajectory-optimization processes")
+    r.add_argument(
+        "--workers", type=_workers, default=None, help="trajectory-optimization processes"
+    )
     r.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="torch device")
-    r.add_argument("--seed", type=int, default=0, help="split, training and evaluation seed")
-    r.add_argument("--methods", default="lyapunov,seds", help="comma-separated methods to run")
-    r.add_argument("--epochs", type=int, default=None, help="Lyapunov training epoch budget")
-    r.add_argument("--time-budget", type=float, default=None, help="Lyapunov training seconds")
+    r.add_argument("--seed", type=_seed, default=0, help="split, training and evaluation seed")
+    r.add_argument(
+        "--methods",
+        type=choice_list(("lyapunov", "seds")),
+        default=("lyapunov", "seds"),
+        help="comma-separated methods to run (lyapunov, seds)",
+    )
+    r.add_argument("--epochs", type=_epochs, default=None, help="Lyapunov training epoch budget")
+    r.add_argument("--time-budget", type=_seconds, default=None, help="Lyapunov training seconds")
     r.add_argument(
         "--guarantees",
         action="store_true",
@@ -129,25 +202,27 @@ def register(sub: Subparsers) -> None:
     )
     r.add_argument(
         "--refine-rounds",
-        type=_non_negative_int,
+        type=bounded_int(0, MAX_ROUNDS),
         default=None,
         help="with --guarantees (default 2)",
     )
     r.add_argument(
         "--certify-depth",
-        type=_non_negative_int,
+        type=bounded_int(0, MAX_DEPTH),
         default=None,
         help="with --guarantees (default 6)",
     )
     r.add_argument(
         "--demos",
-        type=_non_negative_int,
+        type=_positive_int,
         default=None,
-        help="3D arm scenes: plan at most this many grid starts (default: all, about 1200)",
+        help="3D arm scenes: plan at most this many grid starts (default: all, about 1200) "
+        "and simulate only from those; the task-space evaluation uses at most 10 dense starts "
+        "per demonstration then (a quick look: --demos 60 --random-starts 10)",
     )
     r.add_argument(
         "--random-starts",
-        type=_non_negative_int,
+        type=_positive_int,
         default=200,
         help="3D arm scenes: random starts above the shelf for the simulation (default 200)",
     )
@@ -159,7 +234,7 @@ def register(sub: Subparsers) -> None:
         help="3D arm scenes: other reproduce output directories whose unit-vector MSE joins the "
         "box plot (e.g. the hallway and cross runs)",
     )
-    r.add_argument("--quiet", action="store_true", help="no progress output")
+    add_avoidance_arguments(r, "the +avoid variants")
     r.set_defaults(func=_cmd_reproduce)
 
     b = sub.add_parser(

@@ -5,13 +5,19 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from lyapunov_policy.cli._types import positive_int as _positive_int
+from lyapunov_policy.cli._conventions import summarize
+from lyapunov_policy.cli._outputs import check_outputs
+from lyapunov_policy.cli._types import bounded_int as _bounded_int
+
+#: Newest ONNX opset the option accepts (the exporter itself needs 13 or newer).
+MAX_OPSET = 30
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from lyapunov_policy.deploy.export import export
     from lyapunov_policy.deploy.onnx_graph import DEFAULT_OPSET
 
+    check_outputs([("--output", args.output, "file")], [args.model])
     opset = DEFAULT_OPSET if args.opset is None else args.opset
     r = export(args.model, args.output, args.format, args.dtype, opset)
     print(
@@ -20,16 +26,38 @@ def _cmd_export(args: argparse.Namespace) -> int:
     )
     if r.note:
         print(f"export: note: {r.note}")
+    summarize(
+        args,
+        {
+            "kind": r.kind,
+            "format": r.format,
+            "exported_kind": r.exported_kind,
+            "dtype": r.dtype,
+            "size_bytes": r.size,
+            "output": str(r.path),
+            "note": r.note,
+        },
+    )
     return 0
 
 
 def _cmd_strip(args: argparse.Namespace) -> int:
     from lyapunov_policy.deploy.export import strip
 
+    check_outputs([("--output", args.output, "file")], [args.model])
     r = strip(args.model, args.output)
     print(
         f"strip: {r.kind} model, {r.source_size} -> {r.size} bytes without the training "
         f"state; saved {r.path}"
+    )
+    summarize(
+        args,
+        {
+            "kind": r.kind,
+            "source_bytes": r.source_size,
+            "size_bytes": r.size,
+            "output": str(r.path),
+        },
     )
     return 0
 
@@ -58,7 +86,7 @@ def register(sub: Any) -> None:
     )
     p.add_argument(
         "--opset",
-        type=_positive_int,
+        type=_bounded_int(13, MAX_OPSET),
         help="onnx: opset version, 13 or newer (default 17)",
     )
     p.set_defaults(func=_cmd_export)

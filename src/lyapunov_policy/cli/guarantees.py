@@ -8,20 +8,58 @@ import json
 from pathlib import Path
 from typing import Any
 
-from lyapunov_policy.cli._types import non_negative_int as _non_negative_int
+from lyapunov_policy.cli._conventions import (
+    add_outdir,
+    explain,
+    explain_counts,
+    scene_help,
+    summarize,
+)
+from lyapunov_policy.cli._outputs import check_outputs
+from lyapunov_policy.cli._types import bounded_int
+from lyapunov_policy.cli._types import epochs as _epochs
 from lyapunov_policy.cli._types import positive as _positive
+from lyapunov_policy.cli._types import seconds as _seconds
+from lyapunov_policy.cli._types import seed as _seed
+from lyapunov_policy.cli.rollout import add_scene_mismatch
+from lyapunov_policy.errors import DatasetError, FalsifyError
+from lyapunov_policy.limits import MAX_GRID_POINTS
 
 #: Exit code of ``falsify`` when counterexamples were found (the report is still written).
 EXIT_FOUND = 1
 #: ``certify.BOUNDS``, spelled out so that building the parser does not import torch.
 CERTIFY_BOUNDS = ("taylor", "interval")
+#: Most splits of ``certify --depth`` (4^depth cells per base cell in 2D, 8^depth in 3D) and
+#: of ``--boundary-depth``; most refinement rounds.
+MAX_DEPTH = 12
+MAX_BOUNDARY_DEPTH = 8
+MAX_ROUNDS = 1000
+#: Most adversarial rollouts of one falsification.
+MAX_ROLLOUTS = 1_000_000
 
 
-def _load(model: str, scene_name: str) -> tuple[Any, Any]:
-    from lyapunov_policy.policy import load_policy
+def _load(model: str, scene_name: str, mismatch: str = "error") -> tuple[Any, Any]:
+    from lyapunov_policy.policy import check_scene, load_policy
     from lyapunov_policy.scene.scene import load_scene
 
-    return load_policy(model), load_scene(scene_name)
+    policy, scene = load_policy(model), load_scene(scene_name)
+    check_scene(policy, scene, allow_mismatch=mismatch == "ok")
+    return policy, scene
+
+
+def _check_grid(scene: Any, step: float | None) -> None:
+    """Refuse a ``--grid-step`` whose grid over the scene exceeds ``limits.MAX_GRID_POINTS``."""
+    if step is None:
+        return
+    extent = scene.upper - scene.lower  # (d,) m
+    points = 1.0
+    for side in extent:
+        points *= float(side) // step + 1
+    if points > MAX_GRID_POINTS:
+        raise FalsifyError(
+            f"--grid-step {step:g} m implies {points:.3g} grid points over scene "
+            f"{scene.name!r} (at most {MAX_GRID_POINTS:,}): use a coarser step"
+        )
 
 
 def _falsify_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -35,15 +73,29 @@ def _falsify_overrides(args: argparse.Namespace) -> dict[str, Any]:
 def _cmd_falsify(args: argparse.Namespace) -> int:
     from lyapunov_policy.guarantees.falsify import falsify
 
-    policy, scene = _load(args.model, args.scene)
+    check_outputs([("--output", args.output, "file")], [args.model, args.scene])
+    policy, scene = _load(args.model, args.scene, args.scene_mismatch)
+    _check_grid(scene, args.grid_step)
     result = falsify(policy, scene, **_falsify_overrides(args))
-    counts = ", ".join(f"{k} {v}" for k, v in result.counts().items())
+    counts = explain_counts("falsify", result.counts())
     print(
         f"falsify {scene.name}: {len(result)} counterexamples ({counts}) from "
         f"{result.n_grid} grid points and {result.n_rollouts} rollouts in {result.elapsed:.1f} s"
     )
     if args.output:
         print(f"wrote {result.save(args.output)}")
+    summarize(
+        args,
+        {
+            "scene": scene.name,
+            "counterexamples": len(result),
+            "counts": result.counts(),
+            "grid_points": result.n_grid,
+            "rollouts": result.n_rollouts,
+            "elapsed_s": result.elapsed,
+            "output": args.output,
+        },
+    )
     return EXIT_FOUND if result.found else 0
 
 
@@ -52,7 +104,8 @@ def _cmd_certify(args: argparse.Namespace) -> int:
     from lyapunov_policy.guarantees.certify import certify
     from lyapunov_policy.plotting.certificate import plot_certificate
 
-    policy, scene = _load(args.model, args.scene)
+    check_outputs([("--outdir", args.outdir, "directory")], [args.model, args.scene])
+    policy, scene = _load(args.model, args.scene, args.scene_mismatch)
     cert = certify(
         policy,
         scene,
@@ -63,7 +116,7 @@ def _cmd_certify(args: argparse.Namespace) -> int:
         progress=not args.quiet,
     )
     summary = cert.summary()
-    counts = ", ".join(f"{k} {v}" for k, v in summary["counts"].items())
+    counts = explain_counts("certificate", summary["counts"])
     print(
         f"certify {scene.name}: {100 * summary['certified_fraction']:.3f}% of the free cells "
         f"certified (at least {100 * summary['certified_fraction_lower']:.3f}% of the free "
@@ -71,7 +124,7 @@ def _cmd_certify(args: argparse.Namespace) -> int:
         f"{100 * summary['region_of_attraction_fraction']:.2f}% of the free area), "
         f"rho_sublevel {cert.rho_sublevel:.6g}; leaves: {counts}; {cert.elapsed:.1f} s"
     )
-    out = Path(args.output)
+    out = Path(args.outdir)
     out.mkdir(parents=True, exist_ok=True)
     cert.save(out / "certificate.json")
     if scene.dimension == 2:
@@ -79,6 +132,7 @@ def _cmd_certify(args: argparse.Namespace) -> int:
     with atomic_path(out / "certificate_summary.json") as tmp:
         tmp.write_text(json.dumps(summary, indent=1), encoding="utf-8")
     print(f"wrote {out}/certificate.json, certificate_summary.json and certificate.png")
+    summarize(args, {"scene": scene.name, "outdir": str(out), **summary})
     return 0
 
 
@@ -89,10 +143,24 @@ def _cmd_refine(args: argparse.Namespace) -> int:
     from lyapunov_policy.guarantees.refine import refine
     from lyapunov_policy.learning.lyapunov import LyapunovPolicy
 
-    policy, scene = _load(args.model, args.scene)
+    check_outputs(
+        [
+            ("--output", args.output, "file"),
+            ("--demos-output", args.demos_output, "file"),
+            ("--report", args.report, "file"),
+        ],
+        [args.model, args.demos, args.scene],
+    )
+    policy, scene = _load(args.model, args.scene, args.scene_mismatch)
+    _check_grid(scene, args.grid_step)
     if not isinstance(policy, LyapunovPolicy):
         raise ModelFileError(f"{args.model}: refine needs a lyapunov model, got {policy.kind!r}")
     demos = load_demonstrations(args.demos)
+    if demos.dimension != scene.dimension:
+        raise DatasetError(
+            f"{args.demos}: the demonstrations are {demos.dimension}D but scene "
+            f"{scene.name!r} is {scene.dimension}D"
+        )
     result = refine(
         policy,
         scene,
@@ -110,10 +178,11 @@ def _cmd_refine(args: argparse.Namespace) -> int:
         print(
             f"round {row['round']}: {row['total']} counterexamples {row['counterexamples']}; "
             f"{row['starts']} starts, {row['planned']} demonstrations added, "
-            f"training {row['train_status']}; {row['time']:.1f} s"
+            f"training {explain('lyapunov', row['train_status'])}; {row['time']:.1f} s"
         )
     print(
-        f"refine {scene.name}: {result.status}; {result.demonstrations_added} demonstrations "
+        f"refine {scene.name}: {explain('refine', result.status)}; "
+        f"{result.demonstrations_added} demonstrations "
         f"added; final counterexamples {result.final.counts()}; {result.wall_time:.1f} s"
     )
     path = result.policy.save(args.output)
@@ -124,20 +193,25 @@ def _cmd_refine(args: argparse.Namespace) -> int:
         with atomic_path(args.report, suffix=".json") as tmp:
             tmp.write_text(json.dumps(result.summary(), indent=1), encoding="utf-8")
         print(f"wrote {args.report}")
+    summarize(args, {"scene": scene.name, "output": str(path), **result.summary()})
     return 0
 
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("model", help="policy file (.lp)")
-    p.add_argument("--scene", required=True, help="built-in scene name or scene .toml")
+    p.add_argument("--scene", required=True, help=scene_help())
+    add_scene_mismatch(p)
 
 
 def _falsify_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grid-step", type=_positive(float), help="m (default: the dense grid)")
     p.add_argument(
-        "--max-rollouts", type=_positive(int), default=2000, help="rollouts (default 2000)"
+        "--max-rollouts",
+        type=bounded_int(1, MAX_ROLLOUTS),
+        default=2000,
+        help="rollouts (default 2000)",
     )
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
 
 
 def register(sub: Any) -> None:
@@ -163,11 +237,11 @@ def register(sub: Any) -> None:
         "certificate_summary.json and certificate.png.",
     )
     _common(p)
-    p.add_argument("-o", "--output", default="certificate", help="output folder")
-    p.add_argument("--depth", type=_non_negative_int, default=6, help="splits (default 6)")
+    add_outdir(p, "output directory (default certificate)", default="certificate")
+    p.add_argument("--depth", type=bounded_int(0, MAX_DEPTH), default=6, help="splits (default 6)")
     p.add_argument(
         "--boundary-depth",
-        type=_non_negative_int,
+        type=bounded_int(0, MAX_BOUNDARY_DEPTH),
         default=2,
         help="further splits of cells on an obstacle's boundary (default 2)",
     )
@@ -178,7 +252,6 @@ def register(sub: Any) -> None:
         help="cell bounds: second-order Taylor forms (default) or first-order intervals",
     )
     p.add_argument("--cell-size", type=_positive(float), help="base cell side, m")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_certify)
 
     p = sub.add_parser(
@@ -192,16 +265,15 @@ def register(sub: Any) -> None:
     p.add_argument("-o", "--output", required=True, help="refined policy file (.lp)")
     p.add_argument("--demos-output", help="write the augmented demonstrations (.npz)")
     p.add_argument("--report", help="write the per-round report (.json)")
-    p.add_argument("--rounds", type=_non_negative_int, default=5, help="default 5")
-    p.add_argument("--time-budget", type=_positive(float), help="s of wall time")
+    p.add_argument("--rounds", type=bounded_int(0, MAX_ROUNDS), default=5, help="default 5")
+    p.add_argument("--time-budget", type=_seconds, help="s of wall time")
     p.add_argument("--max-starts", type=_positive(int), default=20, help="per round")
-    p.add_argument("--epochs", type=_positive(int), default=300, help="per round")
+    p.add_argument("--epochs", type=_epochs, default=300, help="per round")
     p.add_argument(
         "--kinds",
         nargs="+",
         choices=KINDS,
         help="counterexample kinds that seed demonstrations (default: all)",
     )
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
     _falsify_options(p)
     p.set_defaults(func=_cmd_refine)

@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from lyapunov_policy.cli._conventions import add_outdir, summarize
+from lyapunov_policy.cli._outputs import check_outputs
+from lyapunov_policy.cli._types import seed as _seed
 from lyapunov_policy.errors import DatasetError
 
 
@@ -18,6 +21,7 @@ def _names(text: str) -> list[str]:
 def _cmd_lasa(args: argparse.Namespace) -> int:
     from lyapunov_policy.experiments.lasa import LASA_SHAPES, parse_demo_range, run_lasa
 
+    check_outputs([("--outdir", args.outdir, "directory")], [])
     shapes = None
     if args.shapes is not None:
         shapes = list(LASA_SHAPES) if args.shapes.strip() == "all" else _names(args.shapes)
@@ -29,7 +33,7 @@ def _cmd_lasa(args: argparse.Namespace) -> int:
         test_demos=parse_demo_range(args.test_demos),
         quick=args.quick,
         seed=args.seed,
-        progress=not args.no_progress,
+        progress=not args.quiet,
     )
     summary: dict[str, Any] = run.results["summary"]
     for method, s in summary.items():
@@ -44,6 +48,14 @@ def _cmd_lasa(args: argparse.Namespace) -> int:
     print(f"wrote {run.json_path}, {run.markdown_path}")
     for path in run.figure_paths:
         print(f"wrote {path}")
+    summarize(
+        args,
+        {
+            "outdir": str(args.outdir),
+            "summary": summary,
+            "files": [str(run.json_path), str(run.markdown_path), *map(str, run.figure_paths)],
+        },
+    )
     return 0
 
 
@@ -55,7 +67,7 @@ def register(sub: Any) -> None:
         "one figure per method (metrics defined in docs/metrics.md). Needs the 'lasa' extra: "
         "pip install lyapunov-policy[lasa].",
     )
-    p.add_argument("-o", "--outdir", required=True, help="output directory")
+    add_outdir(p, "output directory (lasa.json, lasa.md, figures)", old=("-o",))
     p.add_argument(
         "--shapes",
         default=None,
@@ -72,6 +84,5 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--quick", action="store_true", help="two shapes, tiny budgets (a smoke test, not results)"
     )
-    p.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--seed", type=_seed, default=0, help="training seed (default 0)")
     p.set_defaults(func=_cmd_lasa)

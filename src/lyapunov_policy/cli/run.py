@@ -5,10 +5,16 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from lyapunov_policy.cli._types import positive as _positive
+from lyapunov_policy.cli._conventions import explain, scene_help, summarize
+from lyapunov_policy.cli._outputs import check_outputs
+from lyapunov_policy.cli._types import finite_positive_float
+from lyapunov_policy.cli._types import non_negative_float as _non_negative_float
 from lyapunov_policy.errors import ModelFileError, SettingsError
 
 ROBOTS = ("mujoco", "pybullet", "meca500")
+#: Fastest control rate, Hz, and longest run, s, the CLI accepts.
+MAX_RATE = 10_000.0
+MAX_DURATION = 1e6
 
 
 def register(sub: Any) -> None:
@@ -18,13 +24,17 @@ def register(sub: Any) -> None:
         "(docs/robot.md)",
     )
     p.add_argument("model", help="policy file (.lp)")
-    p.add_argument("--scene", default="shelf", help="built-in scene or .toml (default shelf)")
+    p.add_argument("--scene", default="shelf", help=scene_help() + " (default shelf)")
     p.add_argument("--robot", choices=ROBOTS, default="mujoco", help="back end (default mujoco)")
     p.add_argument(
         "--address", default="192.168.0.100", help="meca500: the robot's IP (or IP:port)"
     )
-    p.add_argument("--rate", type=_positive(float), default=100.0, help="control rate, Hz")
-    p.add_argument("--duration", type=_positive(float), default=30.0, help="at most, s")
+    p.add_argument(
+        "--rate", type=finite_positive_float(MAX_RATE), default=100.0, help="control rate, Hz"
+    )
+    p.add_argument(
+        "--duration", type=finite_positive_float(MAX_DURATION), default=30.0, help="at most, s"
+    )
     p.add_argument("--dry-run", action="store_true", help="connect to nothing; log the commands")
     p.add_argument("--log", default=None, help="per-cycle log (.npz; .csv writes both)")
     p.add_argument(
@@ -34,7 +44,9 @@ def register(sub: Any) -> None:
         "default the robot's rest (simulators, dry run) or where the robot is",
     )
     p.add_argument("--avoid", action="store_true", help="modulate the policy around the scene")
-    p.add_argument("--stop-distance", type=float, default=None, help="supervisor stop, m")
+    p.add_argument(
+        "--stop-distance", type=_non_negative_float, default=None, help="supervisor stop, m"
+    )
     p.add_argument("--no-home", action="store_true", help="meca500: refuse an unhomed robot")
     p.add_argument("--reset-error", action="store_true", help="meca500: reset an error first")
     p.set_defaults(func=_cmd_run)
@@ -71,6 +83,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from lyapunov_policy.policy import load_policy
     from lyapunov_policy.scene.scene import load_scene
 
+    check_outputs([("--log", args.log, "file")], [args.model, args.scene])
     policy = load_policy(args.model)
     scene = load_scene(args.scene)
     if policy.dimension != scene.dimension or scene.dimension != 3:
@@ -96,7 +109,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     s = res.summary()
     j = s["jitter_s"]
     print(
-        f"run {scene.name!r} on {'dry run' if res.dry_run else args.robot}: {s['status']} after "
+        f"run {scene.name!r} on {'dry run' if res.dry_run else args.robot}: "
+        f"{explain('run', s['status'])} after "
         f"{s['cycles']} cycles ({s['duration_s']:.3f} s), {s['final_distance_m']:.4g} m to the goal"
     )
     print(
@@ -106,6 +120,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     )
     if args.log:
         print(f"  wrote {args.log}")
+    summarize(args, {"scene": scene.name, "robot": args.robot, "log": args.log, **s})
     if res.stop is not None:
         from lyapunov_policy.control.robot import RobotBackendError
 

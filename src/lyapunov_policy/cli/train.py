@@ -3,14 +3,30 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
+from pathlib import Path
 from typing import Any
 
-from lyapunov_policy.cli._types import positive_float as _positive_float
-from lyapunov_policy.cli._types import positive_int as _positive_int
+from lyapunov_policy.cli._conventions import STATUS_WORDS, explain, summarize
+from lyapunov_policy.cli._outputs import check_outputs
+from lyapunov_policy.cli._types import MAX_SECONDS, MAX_WORKERS, bounded_float
+from lyapunov_policy.cli._types import bounded_int as _bounded_int
+from lyapunov_policy.cli._types import epochs as _epochs
+from lyapunov_policy.cli._types import seconds as _seconds
+from lyapunov_policy.cli._types import seed as _seed
+from lyapunov_policy.limits import MAX_SEDS_COMPONENTS
 
 #: Exit code when training ended with violated Lyapunov constraints (the model is still saved).
 EXIT_VIOLATED = 1
+#: Default s between checkpoints of a Lyapunov training (``--checkpoint-every``).
+CHECKPOINT_EVERY = 60.0
+
+
+def checkpoint_path(output: str) -> Path:
+    """Where ``train -o OUTPUT`` keeps its checkpoint: ``OUTPUT`` with ``.checkpoint.lp``."""
+    p = Path(output)
+    return p.with_name(f"{p.stem if p.suffix == '.lp' else p.name}.checkpoint.lp")
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -18,6 +34,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from lyapunov_policy.errors import TrainingError
     from lyapunov_policy.learning.train import train
 
+    checkpoint = checkpoint_path(args.output) if args.output else None
+    every = CHECKPOINT_EVERY if args.checkpoint_every is None else args.checkpoint_every
+    ckpt = str(checkpoint) if args.method == "lyapunov" and every else None
+    check_outputs(
+        [("--output", args.output, "file"), ("checkpoint", ckpt, "file")],
+        [args.demos],
+        force=args.force,
+    )
     demos = load_demonstrations(args.demos)
     if args.method == "seds":
         given = [
@@ -28,6 +52,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
                 ("--time-budget", args.time_budget),
                 ("--resume", args.resume),
                 ("--threads", args.threads),
+                ("--checkpoint-every", args.checkpoint_every),
             )
             if value is not None
         ]
@@ -52,12 +77,31 @@ def _cmd_train(args: argparse.Namespace) -> int:
             "time_budget": args.time_budget,
             "threads": args.threads,
         }
+        if every:
+            kwargs.update(checkpoint=checkpoint, checkpoint_every=every)
         result = train(demos, method="lyapunov", **kwargs)
     path = result.policy.save(args.output)
+    if args.method == "lyapunov" and every and checkpoint is not None:
+        with contextlib.suppress(FileNotFoundError):
+            checkpoint.unlink()  # the saved model carries the same training state
+    if "resume" in result.info:
+        print(f"{args.method}: resumed: {result.info['resume']}")
     viol = ", ".join(f"{k} {v}" for k, v in result.violations.items()) or "none"
     print(
-        f"{args.method}: status {result.status}; violations: {viol}; "
+        f"{args.method}: status {explain(args.method, result.status)}; violations: {viol}; "
         f"{result.wall_time:.1f} s wall; saved {path}"
+    )
+    summarize(
+        args,
+        {
+            "method": args.method,
+            "status": result.status,
+            "status_meaning": STATUS_WORDS[args.method].get(result.status, ""),
+            "violations": result.violations,
+            "wall_time_s": result.wall_time,
+            "output": str(path),
+            "resumed": result.info.get("resume"),
+        },
     )
     if result.status == "violated":
         print(
@@ -75,11 +119,17 @@ def register(sub: Any) -> None:
         "train",
         help="learn a policy from demonstrations and save it (.lp)",
         description="Fit a Lyapunov network (eq. 13, augmented Lagrangian) or SEDS to a "
-        "demonstrations file and save the policy. Prints the status (converged, budget or "
-        "violated), the constraint violations on the training pairs and the wall time. "
+        "demonstrations file and save the policy. Prints the status with its meaning "
+        "(converged or budget: a usable model, stopped by convergence or at the epoch/time "
+        "budget with every constraint satisfied; violated: constraints still violated, not a "
+        "valid Lyapunov policy), the constraint violations on the training pairs and the "
+        "wall time. "
         f"Exit status: 0 on success; {EXIT_VIOLATED} when the budget ran out with Lyapunov "
         "constraints still violated (the model is saved anyway, loudly flagged, and can be "
-        "resumed); 2 on bad input.",
+        "resumed); 2 on bad input (nothing is written); 130 when interrupted (Ctrl-C, "
+        "SIGTERM). A Lyapunov training saves a checkpoint OUTPUT.checkpoint.lp every "
+        "--checkpoint-every s (removed at the end): after a kill, continue it with "
+        "--resume OUTPUT.checkpoint.lp.",
     )
     p.add_argument("demos", help="demonstrations file (.npz, from `lyapunov-policy collect`)")
     p.add_argument("-o", "--output", required=True, help="policy file to write (.lp)")
@@ -87,11 +137,28 @@ def register(sub: Any) -> None:
         "--method", choices=("lyapunov", "seds"), default="lyapunov", help="default: lyapunov"
     )
     p.add_argument("--device", choices=("cpu", "cuda"), help="lyapunov: torch device (cpu)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--epochs", type=_positive_int, help="lyapunov: maximum epochs")
-    p.add_argument("--time-budget", type=_positive_float, help="lyapunov: wall-time budget, s")
-    p.add_argument("--threads", type=_positive_int, help="lyapunov: torch CPU threads")
-    p.add_argument("--components", type=_positive_int, help="seds: number of Gaussians K")
-    p.add_argument("--resume", help="lyapunov: continue training this model file (.lp)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
+    p.add_argument("--epochs", type=_epochs, help="lyapunov: maximum epochs")
+    p.add_argument(
+        "--time-budget", type=_seconds, help=f"lyapunov: wall-time budget, s (<= {MAX_SECONDS:g})"
+    )
+    p.add_argument(
+        "--threads", type=_bounded_int(1, MAX_WORKERS), help="lyapunov: torch CPU threads"
+    )
+    p.add_argument(
+        "--components",
+        type=_bounded_int(1, MAX_SEDS_COMPONENTS),
+        help="seds: number of Gaussians K",
+    )
+    p.add_argument(
+        "--resume",
+        help="lyapunov: continue training this model file (.lp; it may be the output: the "
+        "model is then continued in place)",
+    )
+    p.add_argument(
+        "--checkpoint-every",
+        type=bounded_float(0.0, MAX_SECONDS),
+        help=f"lyapunov: s between checkpoints (default {CHECKPOINT_EVERY:g}; 0: none)",
+    )
+    p.add_argument("--force", action="store_true", help="allow the output to replace an input file")
     p.set_defaults(func=_cmd_train)

@@ -50,12 +50,15 @@ class LoopSettings(Settings):
     guard_distance: float = 0.003  # clearance the links keep, m (above the stop distance)
     guard_activation: float = 0.02  # pairs closer than this get a constraint, m
     guard_gain: float = 0.5  # share of the gap to guard_distance a link may close per cycle
+    joint_margin: float = 0.01  # rad: commands keep the joints this far inside their limits
+    # (more than the supervisor's stop margin, so a push toward a limit is steered back, not
+    # stopped)
     realtime: bool | None = None  # sleep to wall-clock deadlines; None: unless simulated
     stop_at_goal: bool = True  # end the run once the payload is within the tolerance
 
     def validate(self) -> None:
         self.positive("tolerance", allow_none=True)
-        self.positive("ik_damping", allow_zero=True)
+        self.positive("ik_damping", "joint_margin", allow_zero=True)
         self.require(self.ik_iterations >= 1, f"ik_iterations must be >= 1: {self.ik_iterations}")
         d, a, g = self.guard_distance, self.guard_activation, self.guard_gain
         self.require(
@@ -76,6 +79,7 @@ class Controller:
         self, policy: Policy, scene: Scene, model: RobotModel, dt: float, s: LoopSettings
     ) -> None:
         self.policy, self.model, self.dt = policy, model, dt
+        self.margin = s.joint_margin
         self.ik = IKSettings(damping=s.ik_damping, iterations=s.ik_iterations, tolerance=1e-9)
         self.guard = (
             LinkGuard(model, scene, s.guard_distance, s.guard_activation, s.guard_gain)
@@ -90,18 +94,26 @@ class Controller:
         p = m.payload_position(qb)  # (1, 3)
         v, value = self.policy.velocity_and_value(p)  # (1, 3) m/s, (1,)
         q_new = solve_ik(m, p + v * dt, q0=qb, settings=self.ik).q  # (1, n)
-        q_new = _limit_speed(m, qb, q_new, dt)
+        q_new = _limit_speed(m, qb, q_new, dt, self.margin)
         if self.guard is not None:
             step, _ = self.guard(qb, q_new - qb)
-            q_new = _limit_speed(m, qb, qb + step, dt)
+            q_new = _limit_speed(m, qb, qb + step, dt, self.margin)
         return p[0], (q_new[0] - q) / dt, float(value[0])
 
 
-def _limit_speed(model: RobotModel, q: FloatArray, q_new: FloatArray, dt: float) -> FloatArray:
-    """q_new (B, n) moved back toward q so that no joint beats its top speed, within limits."""
+def _limit_speed(
+    model: RobotModel, q: FloatArray, q_new: FloatArray, dt: float, margin: float = 0.0
+) -> FloatArray:
+    """q_new (B, n) moved back toward q so that no joint beats its top speed, and kept
+    ``margin`` rad inside the joint limits (a joint already outside that band, e.g. after a
+    push, is only ever moved back in)."""
     dq = q_new - q
     ratio = np.max(np.abs(dq) / (model.max_speed * dt), axis=1, keepdims=True)
-    return model.clip(q + dq / np.maximum(ratio, 1.0))
+    target = model.clip(q + dq / np.maximum(ratio, 1.0))
+    lo, hi = model.lower + margin, model.upper - margin
+    inward_lo = np.minimum(lo, np.maximum(q, target))  # never pull a joint further below lo
+    inward_hi = np.maximum(hi, np.minimum(q, target))
+    return np.clip(target, inward_lo, inward_hi)
 
 
 def run_policy(

@@ -20,7 +20,6 @@ serves the whole dataset (the dataset format has one), chosen before any solve.
 from __future__ import annotations
 
 import functools
-import sys
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -36,11 +35,13 @@ from lyapunov_policy.demos.problem import TrajOptResult, TrajOptSettings, trajop
 from lyapunov_policy.demos.trajopt import get_planner
 from lyapunov_policy.demos.verify import Verification
 from lyapunov_policy.errors import CollectionError, SceneError, StartError, TrajOptError
+from lyapunov_policy.log import get_logger
 from lyapunov_policy.parallel import available_cpus, run_parallel
 from lyapunov_policy.scene.scene import Scene, parse_scene
 from lyapunov_policy.settings import settings_dict
 
 FloatArray = NDArray[np.float64]
+logger = get_logger(__name__)
 
 #: Failures printed on the terminal (all of them are in the metadata).
 MAX_PRINTED_FAILURES = 20
@@ -288,15 +289,16 @@ def _timing(results: Sequence[TrajOptResult]) -> dict[str, float]:
 
 
 def _print_failures(scene: Scene, failed: Sequence[TrajOptResult], total: int) -> None:
-    print(
-        f"collect {scene.name}: {len(failed)} of {total} starts failed "
-        "(all listed in the dataset's metadata['failures']):",
-        file=sys.stderr,
+    logger.warning(
+        "collect %s: %d of %d starts failed (all listed in the dataset's metadata['failures']):",
+        scene.name,
+        len(failed),
+        total,
     )
     for r in failed[:MAX_PRINTED_FAILURES]:
-        print(f"  start {np.round(r.start, 6).tolist()}: {r.reason}", file=sys.stderr)
+        logger.warning("  start %s: %s", np.round(r.start, 6).tolist(), r.reason)
     if len(failed) > MAX_PRINTED_FAILURES:
-        print(f"  ... and {len(failed) - MAX_PRINTED_FAILURES} more", file=sys.stderr)
+        logger.warning("  ... and %d more", len(failed) - MAX_PRINTED_FAILURES)
 
 
 __all__ = [

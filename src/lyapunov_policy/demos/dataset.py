@@ -9,6 +9,11 @@ Layout of the file (every array validated on load):
 * ``scene``: the scene TOML text the demonstrations were made for ("" when none, e.g. LASA).
 * ``metadata``: JSON text (solver settings, failed starts, library version, ...), written
   through :func:`~lyapunov_policy.files.jsonable` (strict JSON: NaN and ±inf become null).
+
+:func:`load_demonstrations` never unpickles (``allow_pickle=False``), reads each array's size
+from its header before loading it (``docs/limits.md``), checks types, shapes, finiteness,
+lengths against rows, dt, that the scene text parses (and matches the dataset's dimension), and
+that the metadata is a JSON object; every problem is a :class:`DatasetError` naming the file.
 """
 
 from __future__ import annotations
@@ -23,12 +28,26 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from lyapunov_policy.errors import DatasetError
+from lyapunov_policy import limits
+from lyapunov_policy.demos import importers
+from lyapunov_policy.errors import DatasetError, LyapunovPolicyError
 from lyapunov_policy.files import atomic_path, jsonable
 
 FloatArray = NDArray[np.float64]
 
 _REQUIRED = ("positions", "velocities", "lengths", "goal", "dt")
+_TEXT = ("scene", "metadata")
+
+
+def _real(value: Any, name: str) -> FloatArray:
+    """A float64 array; DatasetError for complex, boolean, string or object values."""
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise DatasetError(f"{name} is not a numeric array ({exc})") from None
+    if raw.dtype.kind not in "iuf":
+        raise DatasetError(f"{name} must be real numbers, got an array of dtype {raw.dtype}")
+    return raw.astype(np.float64, copy=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,12 +64,17 @@ class Demonstrations:
     goal_tolerance: float | None = None  # max distance of a trajectory end from the goal
 
     def __post_init__(self) -> None:
-        p = np.asarray(self.positions, dtype=np.float64)
-        v = np.asarray(self.velocities, dtype=np.float64)
+        p = _real(self.positions, "positions")
+        v = _real(self.velocities, "velocities")
         lengths = np.asarray(self.lengths)
-        goal = np.asarray(self.goal, dtype=np.float64).ravel()
+        goal = _real(self.goal, "goal").ravel()
         if p.ndim != 2 or p.shape[1] < 1:
             raise DatasetError(f"positions must have shape (M, d), got {p.shape}")
+        if p.shape[1] > limits.MAX_DATASET_DIMENSION:
+            raise DatasetError(
+                f"positions have {p.shape[1]} columns, more than the limit of "
+                f"{limits.MAX_DATASET_DIMENSION}"
+            )
         if p.shape[0] == 0:
             raise DatasetError("the dataset is empty (no positions)")
         if v.shape != p.shape:
@@ -61,6 +85,11 @@ class Demonstrations:
             raise DatasetError(f"goal has shape {goal.shape}, expected ({p.shape[1]},)")
         if lengths.ndim != 1 or lengths.size == 0 or not np.issubdtype(lengths.dtype, np.integer):
             raise DatasetError("lengths must be a non-empty 1-D integer array")
+        if np.any(lengths > p.shape[0]):
+            k = int(np.argmax(lengths > p.shape[0]))
+            raise DatasetError(
+                f"trajectory {k} has {int(lengths[k])} points but there are {p.shape[0]} rows"
+            )
         if np.any(lengths < 2):
             k = int(np.argmax(lengths < 2))
             raise DatasetError(
@@ -75,9 +104,25 @@ class Demonstrations:
             if bad.any():
                 row = int(np.argwhere(bad)[0][0])
                 raise DatasetError(f"{name} contain NaN or infinite values (first at row {row})")
-        dt = float(self.dt)
-        if not (np.isfinite(dt) and dt > 0):
-            raise DatasetError(f"dt must be a positive number, got {self.dt!r}")
+        for name, arr in (("positions", p), ("goal", goal)):
+            if np.abs(arr).max() > limits.MAX_COORDINATE:
+                raise DatasetError(
+                    f"{name} exceed ±{limits.MAX_COORDINATE:g} (the limit): up to "
+                    f"{np.abs(arr).max():g}"
+                )
+        dt_raw = np.asarray(self.dt)
+        if dt_raw.shape != () or dt_raw.dtype.kind not in "iuf":
+            raise DatasetError(f"dt must be one real number, got {self.dt!r}")
+        dt = float(dt_raw)
+        if not (np.isfinite(dt) and limits.MIN_DT <= dt <= limits.MAX_DURATION):
+            raise DatasetError(
+                f"dt must be a number in [{limits.MIN_DT:g}, {limits.MAX_DURATION:g}] s "
+                f"(the limits), got {self.dt!r}"
+            )
+        if not isinstance(self.scene, str):
+            raise DatasetError(f"scene must be TOML text, got {type(self.scene).__name__}")
+        if not isinstance(self.metadata, dict):
+            raise DatasetError(f"metadata must be a dict, got {type(self.metadata).__name__}")
         object.__setattr__(self, "positions", p)
         object.__setattr__(self, "velocities", v)
         object.__setattr__(self, "lengths", lengths.astype(np.int64))
@@ -177,35 +222,38 @@ class Demonstrations:
         perm = np.random.default_rng(seed).permutation(k)
         return self.subset(np.sort(perm[n_val:])), self.subset(np.sort(perm[:n_val]))
 
+    # -- importers (one home: lyapunov_policy.demos.importers) --------------------------------
     @classmethod
-    def from_trajectories(
-        cls,
-        trajectories: list[tuple[ArrayLike, ArrayLike]],
-        goal: ArrayLike,
-        dt: float,
-        scene: str = "",
-        metadata: dict[str, Any] | None = None,
-    ) -> Demonstrations:
-        """Stack (positions (L, d), velocities (L, d)) pairs into one dataset."""
-        if not trajectories:
-            raise DatasetError("no trajectories given")
-        pos = [np.asarray(p, dtype=np.float64) for p, _ in trajectories]
-        vel = [np.asarray(v, dtype=np.float64) for _, v in trajectories]
-        for k, (p, v) in enumerate(zip(pos, vel, strict=True)):
-            if p.ndim != 2 or p.shape != v.shape:
-                raise DatasetError(
-                    f"trajectory {k}: positions {p.shape} and velocities {v.shape} must both "
-                    "have shape (L, d)"
-                )
-        return cls(
-            np.vstack(pos),
-            np.vstack(vel),
-            np.array([len(p) for p in pos], dtype=np.int64),
-            np.asarray(goal, dtype=np.float64),
-            dt,
-            scene,
-            dict(metadata or {}),
-        )
+    def from_trajectories(cls, *args: Any, **kwargs: Any) -> Demonstrations:
+        """Trajectories (positions, velocities or times; one dt each or shared).
+
+        See :func:`lyapunov_policy.demos.importers.from_trajectories`.
+        """
+        return importers.from_trajectories(cls, *args, **kwargs)
+
+    @classmethod
+    def from_csv(cls, *args: Any, **kwargs: Any) -> Demonstrations:
+        """Recorded CSV trajectories (one file with an id column, or one file each).
+
+        See :func:`lyapunov_policy.demos.importers.from_csv`.
+        """
+        return importers.from_csv(cls, *args, **kwargs)
+
+    @classmethod
+    def from_lasa_mat(cls, *args: Any, **kwargs: Any) -> Demonstrations:
+        """A LASA-layout ``.mat`` file (``demos`` cell array of ``pos``/``vel``/``t``/``dt``).
+
+        See :func:`lyapunov_policy.demos.importers.from_lasa_mat`.
+        """
+        return importers.from_lasa_mat(cls, *args, **kwargs)
+
+    @classmethod
+    def from_hdf5(cls, *args: Any, **kwargs: Any) -> Demonstrations:
+        """Demonstrations as robomimic writes them (``data/demo_k/obs/<key>``).
+
+        See :func:`lyapunov_policy.demos.importers.from_hdf5`.
+        """
+        return importers.from_hdf5(cls, *args, **kwargs)
 
     # -- files ---------------------------------------------------------------------------------
     def save(self, path: str | os.PathLike[str], **extra: ArrayLike) -> Path:
@@ -226,35 +274,113 @@ class Demonstrations:
 
 
 def load_demonstrations(path: str | os.PathLike[str]) -> Demonstrations:
-    """Load and validate a dataset written by :meth:`Demonstrations.save`."""
+    """Load and validate a dataset written by :meth:`Demonstrations.save`.
+
+    DatasetError naming the file for anything that is not such a dataset: a missing or
+    unreadable file, a missing array, an array above MAX_DATASET_BYTES (read from its header,
+    before loading), wrong types or shapes, NaN or infinite values, lengths that do not match the
+    rows, a bad dt, scene text that does not parse or whose dimension differs, metadata that is
+    not a JSON object. Nothing is unpickled.
+    """
     p = Path(path)
+    if p.is_dir():
+        raise DatasetError(f"{p}: is a directory, not a dataset file")
     if not p.is_file():
         raise DatasetError(f"{p}: no such file")
     try:
         with np.load(p, allow_pickle=False) as f:
+            if not hasattr(f, "files"):
+                raise DatasetError(f"{p}: not a demonstrations file (a single .npy array)")
             missing = [k for k in _REQUIRED if k not in f.files]
             if missing:
                 raise DatasetError(f"{p}: not a demonstrations file (missing {', '.join(missing)})")
-            data = {k: f[k] for k in f.files}
+            data = {}
+            for k in (*_REQUIRED, *_TEXT):
+                if k in f.files:
+                    _check_array_size(f, k, p)
+                    data[k] = f[k]
     except DatasetError:
         raise
-    except Exception as exc:  # zipfile/ValueError/OSError: corrupt or not an npz
+    except Exception as exc:  # zipfile/ValueError/OSError: corrupt, pickled or not an npz
         raise DatasetError(f"{p}: cannot read as .npz ({type(exc).__name__}: {exc})") from None
+    scene = _text(data, "scene", p)
+    meta = _metadata(_text(data, "metadata", p), p)
     try:
-        meta = json.loads(str(data["metadata"])) if "metadata" in data else {}
-    except json.JSONDecodeError as exc:
-        raise DatasetError(f"{p}: metadata is not valid JSON ({exc})") from None
-    if not isinstance(meta, dict):
-        raise DatasetError(f"{p}: metadata must be a JSON object")
-    try:
-        return Demonstrations(
+        demos = Demonstrations(
             data["positions"],
             data["velocities"],
             data["lengths"],
             data["goal"],
-            float(data["dt"]),
-            str(data["scene"]) if "scene" in data else "",
+            data["dt"],
+            scene,
             meta,
         )
     except DatasetError as exc:
         raise DatasetError(f"{p}: {exc}") from None
+    _check_scene(demos, p)
+    return demos
+
+
+def _check_array_size(f: Any, key: str, p: Path) -> None:
+    """DatasetError when array ``key`` of the open npz ``f`` would decompress to more than
+    MAX_DATASET_BYTES (its shape and dtype come from the .npy header, nothing is loaded)."""
+    with f.zip.open(f"{key}.npy") as member:
+        fmt = np.lib.format
+        version = fmt.read_magic(member)
+        read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+        shape, _, dtype = read(member)
+    nbytes = float(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+    if nbytes > limits.MAX_DATASET_BYTES:
+        raise DatasetError(
+            f"{p}: array {key!r} of shape {shape} would take {nbytes:.3g} bytes, more than "
+            f"the limit of {limits.MAX_DATASET_BYTES}"
+        )
+
+
+def _text(data: dict[str, Any], key: str, p: Path) -> str:
+    """The text field ``key`` ("" when absent): one string, at most MAX_TEXT_BYTES."""
+    if key not in data:
+        return "" if key == "scene" else "{}"
+    arr = data[key]
+    if arr.shape != () or arr.dtype.kind != "U":
+        raise DatasetError(f"{p}: {key} must be one string, got an array {arr.dtype} {arr.shape}")
+    text = str(arr)
+    if len(text) > limits.MAX_TEXT_BYTES:
+        raise DatasetError(
+            f"{p}: {key} has {len(text)} characters, more than the limit of {limits.MAX_TEXT_BYTES}"
+        )
+    return text
+
+
+def _metadata(text: str, p: Path) -> dict[str, Any]:
+    """The metadata JSON object (strict JSON: NaN and ±Infinity are refused)."""
+
+    def constant(name: str) -> Any:
+        raise DatasetError(f"{p}: metadata is not strict JSON ({name})")
+
+    try:
+        meta = json.loads(text, parse_constant=constant)
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{p}: metadata is not valid JSON ({exc})") from None
+    except RecursionError:
+        raise DatasetError(f"{p}: metadata is nested too deeply") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{p}: metadata must be a JSON object, got {type(meta).__name__}")
+    return meta
+
+
+def _check_scene(demos: Demonstrations, p: Path) -> None:
+    """The stored scene text parses and has the dataset's dimension."""
+    if not demos.scene:
+        return
+    from lyapunov_policy.scene.scene import parse_scene
+
+    try:
+        scene = parse_scene(demos.scene, where=f"{p} (stored scene)")
+    except LyapunovPolicyError as exc:
+        raise DatasetError(f"{p}: the stored scene is not valid: {exc}") from None
+    if scene.dimension != demos.dimension:
+        raise DatasetError(
+            f"{p}: the dataset is {demos.dimension}D but its stored scene "
+            f"{scene.name!r} is {scene.dimension}D"
+        )

@@ -23,13 +23,17 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from lyapunov_policy.avoidance.modulation import ModulatedPolicy
+from lyapunov_policy.avoidance.modulation import ModulatedPolicy, clearance_kernel
 from lyapunov_policy.avoidance.reference import reference_points
 from lyapunov_policy.deploy.fast_clearance import planar_clearance, translational_clearance
 from lyapunov_policy.deploy.fast_jit import HAVE_NUMBA
-from lyapunov_policy.deploy.fast_modulation import PARAMS, modulate_one, nominal_speed
+from lyapunov_policy.deploy.fast_modulation import (
+    PARAMS,
+    modulate_one,
+    nominal_speed,
+)
 from lyapunov_policy.deploy.fast_network import network_batch, network_single, pack_network
-from lyapunov_policy.learning.lyapunov.kernel import NumpyLyapunov
+from lyapunov_policy.learning.lyapunov.kernel import NumpyLyapunov, _default_workers, _thread_pool
 from lyapunov_policy.learning.lyapunov.policy import LyapunovPolicy
 from lyapunov_policy.policy import Policy
 from lyapunov_policy.scene.clearance import PlanarClearance, TranslationalClearance
@@ -64,10 +68,22 @@ class _Network:
         p = self.packed
         return float(
             network_single(
-                x, self.goal, self.inv_scale, p["w"], p["wt"], p["b"], self.w_out,
-                p["widths"], p["w_off"], p["b_off"], self.phi0, self.fast,
-                self.hbuf, self.gbuf, self.grad,
-            )  # fmt: skip
+                x,
+                self.goal,
+                self.inv_scale,
+                p["w"],
+                p["wt"],
+                p["b"],
+                self.w_out,
+                p["widths"],
+                p["w_off"],
+                p["b_off"],
+                self.phi0,
+                self.fast,
+                self.hbuf,
+                self.gbuf,
+                self.grad,
+            )
         )
 
 
@@ -111,11 +127,10 @@ class ControlStep:
                 f"{type(policy).__name__}"
             )
         self._mod = isinstance(policy, ModulatedPolicy)
+        self._planar: tuple[FloatArray, NDArray[np.int64]] | None = None
         if self._mod:
             assert isinstance(policy, ModulatedPolicy)
             self._setup_modulation(policy)
-        if not self.compiled and isinstance(policy, ModulatedPolicy) and policy.dimension == 2:
-            pass
         self(np.asarray(policy.goal, dtype=np.float64) + 0.01)  # warm-up (compiles once)
 
     def _setup_modulation(self, mp: ModulatedPolicy) -> None:
@@ -146,8 +161,7 @@ class ControlStep:
         self._normals = np.zeros((n_obs, d))
         self._work = np.zeros((n_obs + 2 * d + 8) * (d + 3) + n_obs * (d + 2))
         self._order = np.zeros(n_obs + 2 * d, dtype=np.int64)
-        kernel = scene.clearance
-        self._planar: tuple[FloatArray, NDArray[np.int64]] | None = None
+        kernel = clearance_kernel(scene)
         self._features: dict[str, FloatArray] | None = None
         if isinstance(kernel, PlanarClearance):
             self._planar = kernel.facet_table()
@@ -174,9 +188,18 @@ class ControlStep:
         if self._mod:
             self._distances(xa)
             modulate_one(
-                xa, out, self._sd, self._normals, self._refs, self._prm, self._vlim,
-                self._lower, self._upper, self._work, self._order,
-            )  # fmt: skip
+                xa,
+                out,
+                self._sd,
+                self._normals,
+                self._refs,
+                self._prm,
+                self._vlim,
+                self._lower,
+                self._upper,
+                self._work,
+                self._order,
+            )
         return out
 
     def _distances(self, x: FloatArray) -> None:
@@ -185,9 +208,18 @@ class ControlStep:
         elif self._features is not None:
             f = self._features
             translational_clearance(
-                x, f["fn"], f["fo"], f["p0"], f["e"], f["ee"], f["p0e"], f["p0p0"], f["tri"],
-                self._sd, self._normals,
-            )  # fmt: skip
+                x,
+                f["fn"],
+                f["fo"],
+                f["p0"],
+                f["e"],
+                f["ee"],
+                f["p0e"],
+                f["p0p0"],
+                f["tri"],
+                self._sd,
+                self._normals,
+            )
 
 
 class FastLyapunov:
@@ -212,8 +244,6 @@ class FastLyapunov:
         self, x: ArrayLike, workers: int | None = None
     ) -> tuple[NDArray[Any], NDArray[Any]]:
         """V (B,) and ∇V (B, d) in :attr:`dtype` at x (B, d) float64 m."""
-        from lyapunov_policy.learning.lyapunov.kernel import _default_workers, _thread_pool
-
         xx = np.ascontiguousarray(x, dtype=np.float64)
         if xx.ndim != 2 or xx.shape[1] != self.dimension:
             raise ValueError(f"expected positions (B, {self.dimension}), got {xx.shape}")
@@ -245,10 +275,21 @@ class FastLyapunov:
         for i in range(lo, hi, self.chunk):
             j = min(i + self.chunk, hi)
             network_batch(
-                xx[i:j], net.goal, net.inv_scale, p["w"], p["wt"], p["b"], net.w_out,
-                p["widths"], p["w_off"], p["b_off"], net.phi0_batch, net.fast,
-                values[i:j], grads[i:j],
-            )  # fmt: skip
+                xx[i:j],
+                net.goal,
+                net.inv_scale,
+                p["w"],
+                p["wt"],
+                p["b"],
+                net.w_out,
+                p["widths"],
+                p["w_off"],
+                p["b_off"],
+                net.phi0_batch,
+                net.fast,
+                values[i:j],
+                grads[i:j],
+            )
 
 
 __all__ = ["ControlStep", "FastLyapunov"]

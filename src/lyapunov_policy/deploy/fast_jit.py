@@ -13,6 +13,7 @@ from typing import Any, TypeVar
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+numba: Any
 try:
     import numba
 
@@ -34,6 +35,7 @@ def jit(fastmath: bool = False) -> Callable[[F], F]:
         if numba is None:  # pragma: no cover
             return fn
         flags: Any = set(FAST) if fastmath else False
-        return numba.njit(cache=True, nogil=True, fastmath=flags)(fn)  # type: ignore[no-any-return]
+        compiled: F = numba.njit(cache=True, nogil=True, fastmath=flags)(fn)
+        return compiled
 
     return wrap

@@ -8,8 +8,10 @@ the full library computes, because the runtime evaluates the library's own NumPy
 classes. Neither loading nor evaluating imports torch or CasADi (a test runs it with both made
 unimportable), and 2D and 3D obstacle distances are closed-form NumPy (coal is only imported
 by the scene stage's GJK reference and hull helpers, inside functions). Every state is
-checked: a NaN or infinite component raises :class:`~lyapunov_policy.errors.StateError`
-instead of silently returning NaN velocities to a robot.
+checked, by the one check of :class:`~lyapunov_policy.policy.Policy` (and here also in the
+batched kernels): a NaN, infinite or complex component or a wrong shape raises
+:class:`~lyapunov_policy.errors.StateError` instead of silently returning NaN velocities to a
+robot.
 
 A control loop::
 
@@ -22,13 +24,9 @@ A control loop::
 from __future__ import annotations
 
 import os
-from typing import Any
-
-import numpy as np
 
 from lyapunov_policy.deploy.bundle import is_bundle, load_bundle
-from lyapunov_policy.errors import StateError
-from lyapunov_policy.policy import FloatArray, Policy, load_policy
+from lyapunov_policy.policy import FloatArray, Policy, check_states, load_policy
 
 
 class RuntimePolicy(Policy):
@@ -42,41 +40,23 @@ class RuntimePolicy(Policy):
     def __init__(self, policy: Policy, source: str = "") -> None:
         self.policy = policy
         self.goal = policy.goal
+        self.trained_on = policy.trained_on
         self.source = source
 
     @property
     def nominal(self) -> Policy:
         return self.policy.nominal
 
+    # The public calls are checked by Policy._prepare; the runtime checks its kernels too (a
+    # deployed policy never trusts its caller), at the cost of one more check per call.
     def batch_velocity(self, x: FloatArray) -> FloatArray:
-        return self.policy.batch_velocity(_finite(x))
+        return self.policy.batch_velocity(check_states(x))
 
     def batch_value(self, x: FloatArray) -> FloatArray:
-        return self.policy.batch_value(_finite(x))
+        return self.policy.batch_value(check_states(x))
 
-    def velocity_and_value(self, x: Any) -> tuple[Any, Any]:
-        """Velocities (B, d) m/s and V (B,) at x (B, d) m; x (d,) gives (d,) and a scalar."""
-        arr, single, back = self._prepare(x)
-        v, value = self.policy.velocity_and_value(_finite(arr))
-        return (back(v[0]), back(value[0])) if single else (back(v), back(value))
-
-    def _prepare(self, x: Any) -> tuple[FloatArray, bool, Any]:
-        try:
-            return super()._prepare(x)
-        except ValueError as exc:
-            raise StateError(str(exc)) from None
-
-
-def _finite(x: FloatArray) -> FloatArray:
-    """x (B, d) itself, or :class:`StateError` naming the first row with NaN or ±inf."""
-    ok = np.isfinite(x)
-    if not ok.all():
-        row = int(np.argmin(ok.all(axis=1)))
-        raise StateError(
-            f"state row {row} is not finite ({x[row].tolist()}); the policy needs finite "
-            "positions (m)"
-        )
-    return x
+    def batch_velocity_and_value(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return self.policy.batch_velocity_and_value(check_states(x))
 
 
 def load(path: str | os.PathLike[str]) -> RuntimePolicy:

@@ -29,9 +29,10 @@ from numpy.typing import NDArray
 
 from lyapunov_policy.avoidance.modulation import ModulatedPolicy
 from lyapunov_policy.demos.dataset import Demonstrations
+from lyapunov_policy.errors import DatasetError
 from lyapunov_policy.evaluation import metrics
 from lyapunov_policy.evaluation.rollout import Rollouts, rollout
-from lyapunov_policy.policy import Policy
+from lyapunov_policy.policy import Policy, check_scene
 from lyapunov_policy.scene.scene import Scene
 from lyapunov_policy.settings import Settings, build_settings
 
@@ -74,6 +75,17 @@ class Evaluation:
     wall_time: float  # s
     unit_mse: FloatArray = field(repr=False)  # (P,) per validation point
     rollouts: dict[str, Rollouts] = field(repr=False, default_factory=dict)
+
+    def failures(self) -> dict[str, int]:
+        """Counts over every rollout (validation starts and grid): runs, runs that did not
+        reach the goal, runs that collided (signed distance < 0). The ``evaluate`` command
+        exits 1 when either count is non-zero."""
+        conv, coll = self.convergence.values(), self.collisions.values()
+        return {
+            "runs": sum(int(c["runs"]) for c in conv),
+            "not_reached": sum(int(c["runs"]) - int(c["reached"]) for c in conv),
+            "collided": sum(int(c["count_below_0"]) for c in coll),
+        }
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -191,6 +203,22 @@ def prediction_error(policy: Policy, demos: Demonstrations) -> tuple[dict[str, A
     }, per
 
 
+def _check_demos(demos: Demonstrations, scene: Scene, allow_goal_mismatch: bool) -> None:
+    """:class:`DatasetError` unless the demonstrations are of the scene's dimension (and goal)."""
+    if demos.dimension != scene.dimension:
+        raise DatasetError(
+            f"the demonstrations are {demos.dimension}D but scene {scene.name!r} is "
+            f"{scene.dimension}D"
+        )
+    tol = 1e-6 * max(float(scene.scale), 1e-9)
+    if not allow_goal_mismatch and not np.allclose(demos.goal, scene.goal, rtol=0.0, atol=tol):
+        raise DatasetError(
+            f"the demonstrations' goal {np.round(demos.goal, 6).tolist()} differs from the goal "
+            f"{np.round(scene.goal, 6).tolist()} of scene {scene.name!r}; pass --scene-mismatch "
+            "ok (allow_scene_mismatch=True) to evaluate anyway"
+        )
+
+
 def evaluate(
     policy: Policy,
     scene: Scene,
@@ -198,9 +226,14 @@ def evaluate(
     avoid: bool | None = None,
     settings: EvaluateSettings | None = None,
     modulation: Mapping[str, Any] | None = None,
+    allow_scene_mismatch: bool = False,
     **overrides: Any,
 ) -> Evaluation:
     """Evaluate ``policy`` on ``scene`` against validation demonstrations ``demos``.
+
+    The policy must belong to the scene (:func:`~lyapunov_policy.policy.check_scene`: the same
+    dimension, and the same goal unless ``allow_scene_mismatch``), and so must the
+    demonstrations (their dimension and goal; :class:`~lyapunov_policy.errors.DatasetError`).
 
     ``avoid``: wrap the policy in :class:`ModulatedPolicy` (True) with ``modulation`` settings
     (see :class:`~lyapunov_policy.avoidance.modulation.ModulationSettings`), use it as it is
@@ -208,6 +241,8 @@ def evaluate(
     None: as given (a ModulatedPolicy counts as avoiding).
     """
     s = build_settings(EvaluateSettings, settings, **overrides)
+    check_scene(policy, scene, allow_mismatch=allow_scene_mismatch)
+    _check_demos(demos, scene, allow_scene_mismatch)
     t0 = time.perf_counter()
     if avoid is True and not isinstance(policy, ModulatedPolicy):
         policy = ModulatedPolicy(policy, scene, **dict(modulation or {}))

@@ -24,7 +24,7 @@ from lyapunov_policy.avoidance.modulation import (
     ModulatedPolicy,
     clearance_kernel,
 )
-from lyapunov_policy.errors import DatasetError
+from lyapunov_policy.errors import DatasetError, SceneMismatchError
 from lyapunov_policy.files import atomic_path
 from lyapunov_policy.policy import Policy
 from lyapunov_policy.scene.scene import Scene
@@ -229,7 +229,7 @@ def _checked(
     if not (np.isfinite(tol) and tol >= 0):
         raise ValueError(f"rollout: tolerance must be >= 0, got {tol}")
     if policy.dimension != scene.dimension:
-        raise ValueError(
+        raise SceneMismatchError(
             f"rollout: the policy is {policy.dimension}D but scene {scene.name!r} is "
             f"{scene.dimension}D"
         )
@@ -363,8 +363,8 @@ def _evaluator(policy: Policy, scene: Scene, track_value: bool) -> Evaluator:
     """x (B, d) -> (velocities (B, d), V (B,) or NaN, signed distances (B, n_obs)) for a step.
 
     A :class:`ModulatedPolicy` on the same scene (the same object or the same TOML text)
-    already computes the distances; a policy with ``velocity_and_value`` gives both in one pass
-    (see :meth:`~lyapunov_policy.policy.Policy.velocity_and_value`).
+    already computes the distances; a policy with ``batch_velocity_and_value`` gives both in one
+    pass (see :meth:`~lyapunov_policy.policy.Policy.batch_velocity_and_value`).
     """
     shared = isinstance(policy, ModulatedPolicy) and (
         policy.scene is scene or (bool(scene.source) and policy.scene.source == scene.source)
@@ -379,7 +379,7 @@ def _evaluator(policy: Policy, scene: Scene, track_value: bool) -> Evaluator:
             v, sd = policy.velocity_and_distances(x)
             return v, np.full(len(x), np.nan), sd
         if track_value:
-            v, value = policy.velocity_and_value(x)
+            v, value = policy.batch_velocity_and_value(x)
         else:
             v, value = policy.batch_velocity(x), np.full(len(x), np.nan)
         return v, value, distances(x)[0]

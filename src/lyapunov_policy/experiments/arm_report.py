@@ -47,7 +47,8 @@ ARM_REPORT = Template(
     "\n"
     "Pushes: $push_cm cm, horizontal, random direction (turned in 45° steps where it would "
     "shove the payload into an obstacle or out of the limits), at step $push_step "
-    "($push_runs runs). Rendering: $rendering.\n"
+    "($push_runs runs; pushed: $pushed; a run that ended before that step or had no free "
+    "direction is not pushed). Rendering: $rendering.\n"
     "\n"
     "## Wall times\n"
     "\n"
@@ -122,7 +123,13 @@ def arm_report_data(scene: Scene, metrics: dict[str, Any], files: list[str]) -> 
         ),
         "push_cm": f"{100 * s['perturbation_m']:.0f}",
         "push_step": s["perturb_step"],
-        "push_runs": s["perturb_runs"],
+        "push_runs": len(sim.get("perturbed_starts", [])),  # ran: at most the random starts
+        "pushed": ", ".join(
+            f"{m} {sim[m]['perturbed'].get('pushed_runs', 0)}"
+            for m in metrics["models"]
+            if sim.get(m, {}).get("perturbed") is not None
+        )
+        or "–",
         "rendering": metrics["rendering"],
         "wall_rows": _lines(f"| {k.removesuffix('_s')} | {v:.1f} |" for k, v in times.items()),
         "files": _lines(f"- `{f}`" for f in files),

@@ -179,12 +179,14 @@ def animate(
         perturbation=tuple(float(v) for v in push),
     )
     try:
-        frames = render_rollout(sim, res, out / "animation.gif", frames=s.frames)
+        frames = render_rollout(
+            sim, res, [out / "animation.gif", out / "animation.mp4"], frames=s.frames
+        )
     except SimulationError as exc:
         return [], str(exc)
     with atomic_path(out / "frame.png", suffix=".png") as tmp:
         Image.fromarray(frames[len(frames) // 2]).save(tmp, format="PNG")
-    return [out / "frame.png", out / "animation.gif"], ""
+    return [out / "frame.png", out / "animation.gif", out / "animation.mp4"], ""
 
 
 __all__ = ["animate", "animation_start", "simulate"]

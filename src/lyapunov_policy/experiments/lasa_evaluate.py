@@ -128,7 +128,7 @@ def _free_scene(lower: FloatArray, upper: FloatArray, cfg: LasaSettings, name: s
             "goal = [0.0, 0.0]",
             f"lower = {vec(lower)}",
             f"upper = {vec(upper)}",
-            "velocity_limit = [1e9, 1e9]",
+            "velocity_limit = [1e5, 1e5]",  # mm/s: no limit in practice (LASA peaks ~ 1e3)
             "safety_distance = 0.0",
             "[robot]",
             f"vertices = [[{-r}, {-r}], [{r}, {-r}], [{r}, {r}], [{-r}, {r}]]",

@@ -16,7 +16,10 @@ Stages (each timed, each printed as it runs):
 5. both evaluated with and without obstacle avoidance (:func:`evaluation.evaluate`);
 6. figures, ``metrics.json`` and ``report.md``.
 
-``force=True`` redoes every stage. Every file is written atomically.
+``force=True`` redoes every stage. Every file is written atomically, and ``state.json``
+records each stage as it finishes (:mod:`.stages`): a killed run, started again with the same
+arguments, reuses the demonstrations and every model it finished and continues the Lyapunov
+training from its last checkpoint. Bad settings raise before any work.
 """
 
 from __future__ import annotations
@@ -48,10 +51,13 @@ from lyapunov_policy.experiments.stages import (
     METHODS,
     ReproduceResult,
     ReproduceSettings,
+    check_methods,
     demos_fingerprint,
     evaluate_methods,
     load_state,
+    save_state,
     say,
+    state_recorder,
     train_methods,
     write_results,
 )
@@ -73,15 +79,20 @@ def reproduce(
     :class:`~lyapunov_policy.errors.SettingsError`.
     """
     s = build_settings(ReproduceSettings, settings, **overrides)
+    check_methods({**LYAPUNOV_DEFAULTS, **s.lyapunov}, s.seds)
+    ev_settings = EvaluateSettings(**{"seed": s.seed, **s.evaluation})
     sc = load_scene(scene) if isinstance(scene, str) else scene
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     times: dict[str, float] = {}
     state = {} if force else load_state(out)
+    state.update(finished=[], evaluations={})  # this run's stages
 
     t = time.perf_counter()
     demos, reused_demos = _demonstrations(sc, out, s, force, progress)
     times["demonstrations_s"] = time.perf_counter() - t
+    state["demos"] = demos_fingerprint(demos)
+    save_state(out, state, "demonstrations")
     train_demos, val_demos = demos.split(s.validation_fraction, seed=s.seed)
     say(
         f"{demos.n_trajectories} demonstrations: {train_demos.n_trajectories} for training, "
@@ -98,11 +109,11 @@ def reproduce(
             sc, policies["lyapunov"], train_demos, out, s, times, progress
         )
 
-    ev_settings = EvaluateSettings(**{"seed": s.seed, **s.evaluation})
     modulation = {"influence": 0.1 * sc.scale, **s.modulation}
     evaluations = evaluate_methods(
-        sc, policies, val_demos, ev_settings, modulation, times, progress
-    )
+        sc, policies, val_demos, ev_settings, modulation, times, progress,
+        state_recorder(out, state),
+    )  # fmt: skip
 
     t = time.perf_counter()
     files = reproduce_figures(sc, demos, val_demos, policies, evaluations, out, s, modulation)

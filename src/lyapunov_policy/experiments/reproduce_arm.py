@@ -15,15 +15,22 @@ Stages (each timed, each printed as it runs):
    conditions,
    unit-vector MSE);
 5. simulation (MuJoCo by default): each policy drives the arm through damped least-squares IK
-   (:func:`~lyapunov_policy.arm.sim.track_batch`) from every grid start and from ``random_starts``
-   random reachable starts above the shelf; the simulator's own collision detection reports
+   (:func:`~lyapunov_policy.arm.sim.track_batch`) from every grid start (with ``demos``: only
+   the starts planned for the demonstrations) and from ``random_starts`` random reachable starts
+   above the shelf; the simulator's own collision detection reports
    contacts of the payload *and of every link* with the shelf, the table and the base; the
    perturbation test pushes the payload by ``perturbation`` m mid-rollout;
 6. figures (3D rollouts of both methods with and without avoidance, V normalised along
    demonstrations and rollouts, the unit-vector MSE box plot over this scene and any
    ``mse_from`` scenes, a rendered frame and an animation), ``metrics.json`` and ``report.md``.
 
-``force=True`` redoes every stage. Every file is written atomically.
+``demos=N`` shrinks the whole run, not only the collection: N grid starts are planned, the
+simulation starts from those N (not from every grid start) and the task-space evaluation's dense
+grid is subsampled to at most ``10 N`` starts (unless ``evaluation`` sets ``max_grid_starts``),
+so ``reproduce shelf --demos 60 --random-starts 10`` is a quick look of minutes.
+
+``force=True`` redoes every stage. Every file is written atomically, and ``state.json``
+records each stage as it finishes, as in :func:`~.reproduce.reproduce`.
 """
 
 from __future__ import annotations
@@ -50,9 +57,13 @@ from lyapunov_policy.experiments.stages import (
     ArmReproduceSettings,
     ReproduceResult,
     ReproduceSettings,
+    check_methods,
+    demos_fingerprint,
     evaluate_methods,
     load_state,
+    save_state,
     say,
+    state_recorder,
     train_methods,
     write_results,
 )
@@ -65,6 +76,9 @@ FloatArray = NDArray[np.float64]
 #: Task-space evaluation defaults for the arm scenes: the dense 3D grid is subsampled (3D
 #: modulated rollouts of ~11k starts would dominate the run; 2000 give the rates to ±1%).
 ARM_EVALUATION_DEFAULTS: dict[str, Any] = {"max_grid_starts": 2000}
+#: With ``demos=N``, the task-space evaluation uses at most this many dense starts per
+#: planned demonstration (a quick look stays quick; ``evaluation`` overrides it).
+EVALUATION_STARTS_PER_DEMO = 10
 #: Lyapunov training defaults for the arm scenes (under ``lyapunov`` overrides, over
 #: reproduce's LYAPUNOV_DEFAULTS): the guide condition, as for LASA. Without it the shelf's V
 #: had a spurious minimum just outside the workspace, above the back of the shelf, that held
@@ -93,6 +107,9 @@ def reproduce_arm(
 
     t_all = time.perf_counter()
     s = build_settings(ArmReproduceSettings, settings, **overrides)
+    lyapunov = {**ARM_LYAPUNOV_DEFAULTS, **s.lyapunov}
+    check_methods({**LYAPUNOV_DEFAULTS, **lyapunov}, s.seds)
+    ev_settings = EvaluateSettings(**{"seed": s.seed, **_evaluation_defaults(s), **s.evaluation})
     sc = load_scene(scene) if isinstance(scene, str) else scene
     if sc.dimension != 3:
         raise SceneError(f"reproduce_arm needs a 3D arm scene; {sc.name!r} is {sc.dimension}D")
@@ -101,13 +118,19 @@ def reproduce_arm(
     out.mkdir(parents=True, exist_ok=True)
     times: dict[str, float] = {}
     state = {} if force else load_state(out)
+    state.update(finished=[], evaluations={})  # this run's stages
 
     t = time.perf_counter()
     grid = reachable_starts(sc, rb)[0]
     if len(grid) == 0:
         raise SceneError(f"scene {sc.name!r}: no grid start is reachable by {rb.name!r}")
-    demos, collection = _demonstrations(sc, rb, grid, out, s, force, progress)
+    from lyapunov_policy.demos.collect import select_starts
+
+    planned = select_starts(sc, grid, s.demos)  # (N, 3): every grid start unless demos=N
+    demos, collection = _demonstrations(sc, rb, planned, out, s, force, progress)
     times["demonstrations_s"] = time.perf_counter() - t
+    state["demos"] = demos_fingerprint(demos)
+    save_state(out, state, "demonstrations")
     train_demos, val_demos = demos.split(s.validation_fraction, seed=s.seed)
     say(
         f"{demos.n_trajectories} demonstrations: {train_demos.n_trajectories} for training, "
@@ -115,21 +138,20 @@ def reproduce_arm(
         progress,
     )
 
-    lyapunov = {**ARM_LYAPUNOV_DEFAULTS, **s.lyapunov}
     rs = ReproduceSettings(
         seed=s.seed, device=s.device, methods=s.methods, lyapunov=lyapunov, seds=s.seds
     )
     policies, models = train_methods(demos, train_demos, out, rs, state, force, progress, times)
 
-    ev_settings = EvaluateSettings(**{"seed": s.seed, **ARM_EVALUATION_DEFAULTS, **s.evaluation})
     modulation = {"influence": 0.1 * sc.scale, **s.modulation}
     say("evaluating in task space (the payload alone)", progress)
     evaluations = evaluate_methods(
-        sc, policies, val_demos, ev_settings, modulation, times, progress
-    )
+        sc, policies, val_demos, ev_settings, modulation, times, progress,
+        state_recorder(out, state),
+    )  # fmt: skip
 
     t = time.perf_counter()
-    random, sim_record, sim = _simulation(sc, rb, policies, grid, modulation, s, progress)
+    random, sim_record, sim = _simulation(sc, rb, policies, planned, modulation, s, progress)
     times["simulation_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -142,6 +164,7 @@ def reproduce_arm(
     times["total_s"] = time.perf_counter() - t_all
 
     metrics = _metrics(sc, rb, grid, (demos, train_demos, val_demos), collection, models)
+    metrics["demonstrations"]["planned_starts"] = len(planned)
     metrics |= {
         "results": {label: ev.as_dict() for label, ev in evaluations.items()},
         "simulation": sim_record,
@@ -150,6 +173,15 @@ def reproduce_arm(
         "settings": _settings_record(s, lyapunov, ev_settings, modulation),
     }
     return write_results(out, sc, metrics, evaluations, files, render_arm_report, progress)
+
+
+def _evaluation_defaults(s: ArmReproduceSettings) -> dict[str, Any]:
+    """:data:`ARM_EVALUATION_DEFAULTS`, the dense grid cut to
+    :data:`EVALUATION_STARTS_PER_DEMO` starts per demonstration when ``s.demos`` is set."""
+    if s.demos is None:
+        return dict(ARM_EVALUATION_DEFAULTS)
+    most = min(ARM_EVALUATION_DEFAULTS["max_grid_starts"], EVALUATION_STARTS_PER_DEMO * s.demos)
+    return {**ARM_EVALUATION_DEFAULTS, "max_grid_starts": most}
 
 
 def random_shelf_starts(
@@ -192,18 +224,18 @@ def random_shelf_starts(
 def _demonstrations(
     scene: Scene,
     robot: RobotModel,
-    grid: FloatArray,
+    planned: FloatArray,
     out: Path,
     s: ArmReproduceSettings,
     force: bool,
     progress: bool,
 ) -> tuple[Demonstrations, dict[str, Any]]:
+    """The demonstrations from the ``planned`` starts (N, 3), reused from ``OUTDIR/demos.npz``
+    when it was made for the same scene and start count."""
     from lyapunov_policy.arm.collect import collect_arm
     from lyapunov_policy.arm.trajopt import save_arm_demonstrations
-    from lyapunov_policy.demos.collect import select_starts
 
     path = out / "demos.npz"
-    planned = select_starts(scene, grid, s.demos)
     if path.is_file() and not force:
         try:
             demos = load_demonstrations(path)
@@ -263,8 +295,8 @@ def _simulation(
     s: ArmReproduceSettings,
     progress: bool,
 ) -> tuple[FloatArray, dict[str, Any], Any]:
-    """Random reachable starts and :func:`simulate` from them (and the grid); returns (the
-    random starts, the simulation records, the simulator)."""
+    """Random reachable starts and :func:`simulate` from them (and ``grid``: the planned grid
+    starts); returns (the random starts, the simulation records, the simulator)."""
     random = random_shelf_starts(scene, robot, s.random_starts, seed=s.seed)
     say(
         f"simulating ({s.backend}): {len(grid) if s.sim_grid else 0} grid and {len(random)} "
@@ -294,7 +326,7 @@ def _render(
     anim, why = animate(sim, policies[lead], scene, start, push, out, s, modulation)
     if why:
         say(f"WARNING: no rendering: {why}", True)
-    return anim, why or "frame.png, animation.gif"
+    return anim, why or "frame.png, animation.gif, animation.mp4"
 
 
 def _metrics(
@@ -385,6 +417,7 @@ def _figures(
 __all__ = [
     "ARM_EVALUATION_DEFAULTS",
     "ARM_LYAPUNOV_DEFAULTS",
+    "EVALUATION_STARTS_PER_DEMO",
     "ArmReproduceSettings",
     "random_shelf_starts",
     "render_arm_report",

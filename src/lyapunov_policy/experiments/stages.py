@@ -1,11 +1,19 @@
 """The stages :func:`~lyapunov_policy.experiments.reproduce.reproduce` and
 :func:`~lyapunov_policy.experiments.reproduce_arm.reproduce_arm` share: their settings, the
 reuse state (``state.json``), training and evaluating every method, writing the results.
+
+``state.json`` is rewritten (atomically) as each stage finishes: the demonstrations, each
+trained model (with the key of its data and settings, so a rerun reuses it), each evaluation
+(its metrics), in ``finished`` in the order they finished. A run killed while training SEDS
+therefore reuses the finished Lyapunov model; a run killed while training the Lyapunov model
+continues from its last checkpoint (``lyapunov.checkpoint.lp``, every ``checkpoint_every`` s,
+default 60 s; the resumed call gets the full ``epochs`` / ``time_budget`` budget again).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -20,9 +28,12 @@ from lyapunov_policy.evaluation.evaluate import EvaluateSettings, Evaluation, ev
 from lyapunov_policy.files import fingerprint, jsonable, write_text
 from lyapunov_policy.learning.result import TrainResult
 from lyapunov_policy.learning.train import Method, train
+from lyapunov_policy.log import get_logger
 from lyapunov_policy.policy import Policy, load_policy
 from lyapunov_policy.scene.scene import Scene
 from lyapunov_policy.settings import Settings
+
+logger = get_logger(__name__)
 
 METHODS: tuple[Method, ...] = ("lyapunov", "seds")  # in the order of the reports
 #: What reproduce asks of fit_lyapunov unless told otherwise: a wall-time budget that keeps the
@@ -61,6 +72,7 @@ class ReproduceSettings(Settings):
     dense_starts: int = 10_000
 
     def validate(self) -> None:
+        self.require(bool(self.methods), "methods is empty: name at least one of lyapunov, seds")
         self.require(
             0.0 < self.validation_fraction < 1.0,
             f"validation_fraction must be in (0, 1), got {self.validation_fraction}",
@@ -133,9 +145,33 @@ def demos_fingerprint(demos: Demonstrations) -> str:
 
 
 def say(msg: str, progress: bool) -> None:
-    """Print ``msg`` as a ``[reproduce]`` progress line when ``progress``."""
+    """Log ``msg`` as a ``[reproduce]`` progress line (INFO; WARNING when it starts with
+    ``WARNING``) when ``progress``."""
     if progress:
-        print(f"[reproduce] {msg}", flush=True)
+        warn = msg.startswith("WARNING")
+        logger.log(logging.WARNING if warn else logging.INFO, "[reproduce] %s", msg)
+
+
+#: fit_lyapunov / fit_seds keywords that are not settings (not checked by check_methods).
+_NOT_SETTINGS = frozenset({"settings", "device", "seed", "progress", "resume_from", "checkpoint"})
+
+
+def check_methods(lyapunov: dict[str, Any], seds: dict[str, Any]) -> None:
+    """Build the learners' settings from the overrides before any work, so a bad one raises
+    :class:`~lyapunov_policy.errors.SettingsError` before the demonstrations are collected."""
+    from lyapunov_policy.learning.lyapunov.settings import lyapunov_settings
+    from lyapunov_policy.learning.seds.settings import seds_settings
+
+    lyapunov_settings(**{k: v for k, v in lyapunov.items() if k not in _NOT_SETTINGS})
+    seds_settings(**{k: v for k, v in seds.items() if k not in _NOT_SETTINGS | {"components"}})
+
+
+def save_state(outdir: Path, state: dict[str, Any], stage: str | None = None) -> None:
+    """Write ``state`` to ``OUTDIR/state.json`` atomically; ``stage`` joins its ``finished``."""
+    if stage is not None:
+        finished = [f for f in state.get("finished", []) if f != stage]
+        state["finished"] = [*finished, stage]
+    write_text(outdir / "state.json", json.dumps(jsonable(state), indent=2))
 
 
 def load_state(outdir: Path) -> dict[str, Any]:
@@ -178,8 +214,19 @@ def _train(
             return policy, {**previous, "reused": True}
     say(f"training {method} on {train_demos.n_trajectories} trajectories", progress)
     extra: dict[str, Any] = {"seed": s.seed, "progress": progress}
+    checkpoint = outdir / f"{method}.checkpoint.lp"
     if method == "lyapunov":
         extra["device"] = s.device
+        extra["checkpoint"] = checkpoint
+        checkpoints = state.setdefault("checkpoints", {})
+        if not force and checkpoints.get(method) == key and checkpoint.is_file():
+            try:
+                extra["resume_from"] = load_policy(checkpoint)
+                say(f"resuming {method} from {checkpoint}", progress)
+            except LyapunovPolicyError as exc:
+                say(f"{checkpoint} is unreadable ({exc}); training from the start", progress)
+        checkpoints[method] = key
+        save_state(outdir, state)
     result: TrainResult = train(train_demos, method=method, **extra, **overrides)
     if result.status == "violated":
         say(
@@ -188,6 +235,9 @@ def _train(
             True,
         )
     result.policy.save(path)
+    if method == "lyapunov":
+        checkpoint.unlink(missing_ok=True)
+        state.get("checkpoints", {}).pop(method, None)
     record = {
         "key": key,
         "status": result.status,
@@ -209,20 +259,21 @@ def train_methods(
     progress: bool,
     times: dict[str, float],
 ) -> tuple[dict[str, Policy], dict[str, Any]]:
-    """Train (or reuse) every method of ``s.methods`` on ``train_demos`` and write
-    ``state.json``; returns the policies and their model records. Times go into ``times``."""
+    """Train (or reuse) every method of ``s.methods`` on ``train_demos``, recording each in
+    ``state`` and ``state.json`` as it finishes (the records of other methods stay, so a later
+    run can still reuse them); returns the policies and their model records. Times go into
+    ``times``."""
     policies: dict[str, Policy] = {}
     models: dict[str, Any] = {}
+    state["demos"] = demos_fingerprint(demos)
     for method in s.methods:
         t = time.perf_counter()
         policies[method], models[method] = _train(
             method, train_demos, out, s, state, force, progress
         )
         times[f"train_{method}_s"] = time.perf_counter() - t
-    write_text(
-        out / "state.json",
-        json.dumps({"demos": demos_fingerprint(demos), "models": models}, indent=2),
-    )
+        state.setdefault("models", {})[method] = models[method]
+        save_state(out, state, f"train_{method}")
     return policies, models
 
 
@@ -234,9 +285,11 @@ def evaluate_methods(
     modulation: dict[str, Any],
     times: dict[str, float],
     progress: bool,
+    record: Callable[[str, Evaluation], None] | None = None,
 ) -> dict[str, Evaluation]:
     """:func:`evaluate` every policy without and with obstacle avoidance (labels ``method``
-    and ``method+avoid``); times go into ``times``."""
+    and ``method+avoid``); times go into ``times``; ``record(label, evaluation)`` is called
+    as each finishes."""
     evaluations: dict[str, Evaluation] = {}
     for method, policy in policies.items():
         for avoid in (False, True):
@@ -248,7 +301,19 @@ def evaluate_methods(
             )
             times[f"evaluate_{label}_s"] = time.perf_counter() - t
             say(one_line(evaluations[label]), progress)
+            if record is not None:
+                record(label, evaluations[label])
     return evaluations
+
+
+def state_recorder(out: Path, state: dict[str, Any]) -> Callable[[str, Evaluation], None]:
+    """The ``record`` of :func:`evaluate_methods`: an evaluation's metrics into ``state.json``."""
+
+    def record(label: str, ev: Evaluation) -> None:
+        state.setdefault("evaluations", {})[label] = ev.as_dict()
+        save_state(out, state, f"evaluate_{label}")
+
+    return record
 
 
 def write_results(
@@ -289,11 +354,14 @@ __all__ = [
     "ArmReproduceSettings",
     "ReproduceResult",
     "ReproduceSettings",
+    "check_methods",
     "demos_fingerprint",
     "evaluate_methods",
     "load_state",
     "one_line",
+    "save_state",
     "say",
+    "state_recorder",
     "train_methods",
     "write_results",
 ]

@@ -17,7 +17,8 @@ from lyapunov_policy.guarantees.certify import (
     Certificate,
 )
 from lyapunov_policy.plotting.field import field_grid
-from lyapunov_policy.plotting.scene import draw_scene, new_figure, save_figure
+from lyapunov_policy.plotting.output import check_figure_path, save_figure
+from lyapunov_policy.plotting.scene import draw_scene, new_figure
 from lyapunov_policy.policy import Policy
 from lyapunov_policy.scene.scene import Scene
 
@@ -40,13 +41,15 @@ def plot_certificate(
     resolution: int = 200,
 ) -> Any:
     """Draw the leaves of ``certificate`` on ``scene`` (2D) and, given ``policy``, the contour
-    V = ρ (solid) and V = ρ_sublevel (dashed). Saves to ``path`` (PNG, atomically) when given;
-    returns the axes."""
+    V = ρ (solid) and V = ρ_sublevel (dashed). Saves to ``path`` (PDF, SVG or PNG by its
+    suffix, checked before drawing; atomically) when given; returns the axes."""
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Patch, Rectangle
 
     if scene.dimension != 2:
         raise ValueError("plot_certificate draws 2D certificates")
+    if path is not None:
+        check_figure_path(path)
     fig = None
     if ax is None:
         fig, ax = new_figure(scene, size=6.0)

@@ -11,7 +11,8 @@ import numpy as np
 from lyapunov_policy.demos.dataset import Demonstrations
 from lyapunov_policy.errors import DatasetError
 from lyapunov_policy.numerics import unit_rows
-from lyapunov_policy.plotting.scene import draw_scene, new_figure, save_figure
+from lyapunov_policy.plotting.output import check_figure_path, save_figure
+from lyapunov_policy.plotting.scene import draw_scene, new_figure
 from lyapunov_policy.scene.scene import Scene, parse_scene
 
 #: Arrows drawn at most over the whole figure (dense datasets get sparser arrows).
@@ -101,9 +102,11 @@ def save_demonstrations_plot(
     arrows: bool = True,
     max_trajectories: int | None = MAX_TRAJECTORIES,
 ) -> Path:
-    """Plot ``demos`` (see :func:`plot_demonstrations`) and save the PNG atomically."""
+    """Plot ``demos`` (see :func:`plot_demonstrations`) and save it atomically as PDF, SVG or
+    PNG by ``path``'s suffix (checked before drawing)."""
+    check_figure_path(path)
     fig, _ = plot_demonstrations(demos, scene, arrows, max_trajectories=max_trajectories)
-    save_figure(fig, str(path))
+    save_figure(fig, path)
     return Path(path)
 
 

@@ -10,7 +10,13 @@ import numpy as np
 from lyapunov_policy.avoidance.modulation import ModulatedPolicy
 from lyapunov_policy.avoidance.modulation import avoid as _avoid
 from lyapunov_policy.evaluation.rollout import Rollouts
-from lyapunov_policy.plotting.scene import draw_scene
+from lyapunov_policy.plotting.scene import (
+    draw_cspace,
+    draw_no_go,
+    draw_scene,
+    legend_below,
+    scene_legend_handles,
+)
 from lyapunov_policy.policy import Policy
 from lyapunov_policy.scene.scene import Scene
 
@@ -43,6 +49,7 @@ def plot_field(
     max_rollouts: int = 120,
     colorbar: bool = True,
     title: str | None = None,
+    legend: bool = True,
     **modulation: Any,
 ) -> Any:
     """Draw the field of ``policy`` over a 2D ``scene`` on ``ax`` (a new figure when None).
@@ -53,9 +60,11 @@ def plot_field(
     ``avoid`` (keyword ``modulation`` settings go to
     :func:`~lyapunov_policy.avoidance.modulation.avoid`) or when the policy
     already is a :class:`ModulatedPolicy`; cells where the robot would overlap an obstacle are
-    masked, and the boundary of that region (the obstacles grown by the robot's shape) is
-    dashed. ``rollouts`` with recorded positions are drawn on top (reached: black, stuck:
-    orange, collided: red). Returns the axes.
+    masked, the boundary of that region (the obstacles grown by the robot's shape) is
+    dashed and the band closer than d_safe to it is shaded red. ``rollouts`` with recorded
+    positions are drawn on top (reached: black, stuck: orange, collided: red; start dots
+    blue). ``legend`` puts a legend of all of these under the axes; the colour bar of V has
+    rounded ticks. Returns the axes.
     """
     if scene.dimension != 2:
         raise ValueError("plot_field draws 2D scenes only")
@@ -70,16 +79,23 @@ def plot_field(
 
     gx, gy, pts = field_grid(scene, resolution)
     shape = (len(gy), len(gx))
-    free = scene.min_distance(pts) >= 0.0  # (N,) robot does not overlap any obstacle
+    distance = scene.min_distance(pts).reshape(shape)  # (ny, nx) m, robot to nearest obstacle
     value = np.asarray(policy.value(pts), dtype=np.float64).reshape(shape)
     vel = np.asarray(policy(pts), dtype=np.float64)
-    blocked = ~free.reshape(shape)
+    blocked = distance < 0.0  # the robot would overlap an obstacle
 
     _draw_value(ax, gx, gy, value, blocked, value_levels, colorbar)
     _draw_streamlines(ax, gx, gy, vel, blocked, density)
+    draw_no_go(ax, scene, gx, gy, distance, zorder=2)
     _draw_obstacles(ax, scene)
-    if rollouts is not None and rollouts.positions is not None:
-        _draw_rollouts(ax, rollouts, max_rollouts)
+    drawn = rollouts is not None and rollouts.positions is not None
+    handles = scene_legend_handles(scene, starts="rollout start" if drawn else None)
+    handles.insert(0, _line(STREAM_COLOR, "-", "streamline of the policy"))
+    if drawn:
+        assert rollouts is not None
+        handles += _draw_rollouts(ax, rollouts, max_rollouts)
+    if legend:
+        legend_below(ax, handles)
     if title is None:
         title = f"{scene.name}: {policy.kind} policy"
         if isinstance(policy, ModulatedPolicy):
@@ -113,9 +129,23 @@ def _draw_value(
     if colorbar:
         cb = plt.colorbar(cs, ax=ax, fraction=0.046, pad=0.04)
         cb.set_label("V(x)")
-        ticks = levels[:: max(1, len(levels) // 6)]
+        ticks = rounded_ticks(levels)
         cb.set_ticks(ticks.tolist())
-        cb.set_ticklabels([f"{t:.3g}" for t in ticks])
+        cb.set_ticklabels([f"{t:g}" for t in ticks])
+
+
+def rounded_ticks(levels: np.ndarray, n: int = 6, digits: int = 2) -> np.ndarray:
+    """About ``n`` colour-bar ticks spread like the (quantile) ``levels`` (L,) but rounded to
+    ``digits`` significant digits (0.00189 → 0.0019, 0.217 → 0.22), inside the levels' range,
+    without repeats."""
+    lo, hi = float(levels[0]), float(levels[-1])
+    picks = levels[:: max(1, len(levels) // n)]
+    out: list[float] = []
+    for t in picks:
+        r = float(f"{t:.{digits}g}") if t != 0 else 0.0
+        if lo <= r <= hi and (not out or r > out[-1]):
+            out.append(r)
+    return np.asarray(out if len(out) >= 2 else [lo, hi])
 
 
 def _draw_streamlines(
@@ -136,31 +166,54 @@ def _draw_streamlines(
 
 def _draw_obstacles(ax: Any, scene: Scene) -> None:
     """The obstacles grown by the robot's shape (dashed), then the scene, above the field."""
-    from matplotlib.patches import Polygon
-
-    clearance = scene.clearance
-    if clearance is not None:
-        for c in clearance.minkowski:
-            ax.add_patch(
-                Polygon(c.vertices, closed=True, fill=False, ls="--", lw=0.8, ec="0.3", zorder=4)
-            )
+    draw_cspace(ax, scene)
     draw_scene(ax, scene)
     for patch in ax.patches:
         patch.set_zorder(max(patch.get_zorder(), 4))
 
 
-def _draw_rollouts(ax: Any, rollouts: Rollouts, max_rollouts: int) -> None:
+def rollout_status(rollouts: Rollouts) -> np.ndarray:
+    """(B,) status label of each run: "collided", "reached" or "stuck"."""
+    collided = rollouts.collided()
+    return np.where(collided, "collided", np.where(rollouts.reached, "reached", "stuck"))
+
+
+#: Rollout colours by status.
+ROLLOUT_COLOURS = {"reached": "black", "stuck": "darkorange", "collided": "red"}
+
+
+def _draw_rollouts(ax: Any, rollouts: Rollouts, max_rollouts: int) -> list[Any]:
     """At most ``max_rollouts`` recorded rollouts, evenly picked (reached: black, stuck:
-    orange, collided: red)."""
+    orange, collided: red), their starts as blue dots; the legend handles back."""
+    from lyapunov_policy.plotting.scene import START_COLOUR
+
     assert rollouts.positions is not None
     n = min(len(rollouts), max_rollouts)
-    idx = np.linspace(0, len(rollouts) - 1, n).round().astype(int)
-    collided = rollouts.collided()
+    idx = np.unique(np.linspace(0, len(rollouts) - 1, n).round().astype(int))
+    status = rollout_status(rollouts)
     for i in idx:
-        color = "red" if collided[i] else ("black" if rollouts.reached[i] else "darkorange")
         path = rollouts.positions[i]
-        ax.plot(path[:, 0], path[:, 1], color=color, lw=0.6, alpha=0.6, zorder=5)
-        ax.plot(*path[0], ".", color=color, ms=3, zorder=5)
+        ax.plot(
+            path[:, 0], path[:, 1], color=ROLLOUT_COLOURS[status[i]], lw=0.7, alpha=0.7, zorder=5
+        )
+    starts = rollouts.positions[idx, 0]
+    ax.plot(starts[:, 0], starts[:, 1], ".", color=START_COLOUR, ms=4, zorder=6)
+    shown = sorted(set(status[idx].tolist()), key=list(ROLLOUT_COLOURS).index)
+    counts = {k: int(np.sum(status == k)) for k in shown}
+    return [_line(ROLLOUT_COLOURS[k], "-", f"rollout, {k} ({counts[k]})") for k in shown]
 
 
-__all__ = ["STREAM_COLOR", "field_grid", "plot_field"]
+def _line(colour: str, ls: str, label: str) -> Any:
+    from matplotlib.lines import Line2D
+
+    return Line2D([], [], color=colour, ls=ls, label=label)
+
+
+__all__ = [
+    "ROLLOUT_COLOURS",
+    "STREAM_COLOR",
+    "field_grid",
+    "plot_field",
+    "rollout_status",
+    "rounded_ticks",
+]

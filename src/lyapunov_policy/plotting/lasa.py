@@ -16,7 +16,8 @@ def draw_lasa_grid(
     path: str | os.PathLike[str],
     columns: int = 6,
 ) -> None:
-    """Save a grid of panels, one per shape, to ``path`` (PNG, atomically).
+    """Save a grid of panels, one per shape, to ``path`` (PDF, SVG or PNG by its suffix, checked
+    before drawing; atomically).
 
     ``drawings[shape]`` holds what :func:`lyapunov_policy.experiments.lasa.run_lasa` collected:
     ``demos``
@@ -31,8 +32,9 @@ def draw_lasa_grid(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from lyapunov_policy.plotting.scene import save_figure
+    from lyapunov_policy.plotting.output import check_figure_path, save_figure
 
+    check_figure_path(path)
     shapes = list(drawings)
     if not shapes:
         raise ValueError("draw_lasa_grid: nothing to draw")
@@ -84,7 +86,7 @@ def draw_lasa_grid(
         fontsize=10,
     )
     fig.tight_layout()
-    save_figure(fig, str(path))
+    save_figure(fig, path)
 
 
 __all__ = ["draw_lasa_grid"]

@@ -1,10 +1,24 @@
-"""Drawing a scene: obstacles, limits and goal (shared by every figure)."""
+"""Drawing a 2D scene (shared by every 2D figure): obstacles, limits, goal, the obstacles grown
+by the robot's shape (C-space), the no-go band of width d_safe around them, the robot's hull,
+and the legend entries for each."""
 
 from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lyapunov_policy.plotting.output import save_figure
 from lyapunov_policy.scene.scene import Scene
+
+#: Colours shared by the 2D figures.
+OBSTACLE_COLOUR = "0.55"
+CSPACE_COLOUR = "0.3"
+NO_GO_COLOUR = "#ef9a9a"  # light red: closer than d_safe to an obstacle
+GOAL_COLOUR = "limegreen"
+START_COLOUR = "#1565c0"
+HULL_COLOUR = "#ff8f00"
 
 
 def draw_scene(ax: Any, scene: Scene, goal: bool = True, limits: bool = True) -> None:
@@ -15,7 +29,13 @@ def draw_scene(ax: Any, scene: Scene, goal: bool = True, limits: bool = True) ->
         raise ValueError("draw_scene draws 2D scenes; use the 3D plotting helpers for 3D")
     for obs in scene.obstacles:
         ax.add_patch(
-            Polygon(obs.hull.world_vertices, closed=True, facecolor="0.55", edgecolor="0.2", lw=1)
+            Polygon(
+                obs.hull.world_vertices,
+                closed=True,
+                facecolor=OBSTACLE_COLOUR,
+                edgecolor="0.2",
+                lw=1,
+            )
         )
     if limits:
         lo, hi = scene.lower, scene.upper
@@ -31,13 +51,95 @@ def draw_scene(ax: Any, scene: Scene, goal: bool = True, limits: bool = True) ->
             )
         )
     if goal:
-        ax.plot(*scene.goal, "o", color="limegreen", ms=9, mec="darkgreen", zorder=10)
+        ax.plot(*scene.goal, "o", color=GOAL_COLOUR, ms=9, mec="darkgreen", zorder=10)
     pad = 0.02 * scene.scale
     ax.set_xlim(scene.lower[0] - pad, scene.upper[0] + pad)
     ax.set_ylim(scene.lower[1] - pad, scene.upper[1] + pad)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
+
+
+def draw_cspace(ax: Any, scene: Scene, zorder: float = 4) -> None:
+    """The obstacles grown by the robot's shape, O_j ⊕ (−R) (dashed): the reference point of
+    the robot touches an obstacle exactly on these outlines."""
+    from matplotlib.patches import Polygon
+
+    clearance = scene.clearance
+    for c in clearance.minkowski if clearance is not None else ():
+        ax.add_patch(
+            Polygon(
+                c.vertices,
+                closed=True,
+                fill=False,
+                ls="--",
+                lw=0.8,
+                ec=CSPACE_COLOUR,
+                zorder=zorder,
+            )
+        )
+
+
+def draw_no_go(
+    ax: Any, scene: Scene, gx: np.ndarray, gy: np.ndarray, distance: np.ndarray, zorder: float = 2
+) -> None:
+    """Fill the band 0 <= distance < d_safe (light red) on the grid ``gx`` (nx,) × ``gy`` (ny,);
+    ``distance`` (ny, nx) is the robot's signed distance to the nearest obstacle, m."""
+    d = scene.safety_distance
+    if d <= 0 or not np.any((distance >= 0) & (distance < d)):
+        return
+    ax.contourf(gx, gy, distance, levels=[0.0, d], colors=[NO_GO_COLOUR], alpha=0.7, zorder=zorder)
+
+
+def draw_hull(ax: Any, scene: Scene, at: ArrayLike, zorder: float = 6, **style: Any) -> None:
+    """The robot's hull (outline, orange) placed at each position of ``at`` (K, 2), m."""
+    from matplotlib.collections import PolyCollection
+
+    pts = np.atleast_2d(np.asarray(at, dtype=np.float64))  # (K, 2)
+    verts = scene.robot.vertices[None, :, :] + pts[:, None, :]  # (K, V, 2)
+    kw = {"facecolor": "none", "edgecolor": HULL_COLOUR, "linewidth": 1.0, **style}
+    ax.add_collection(PolyCollection(list(verts), zorder=zorder, **kw))
+
+
+def scene_legend_handles(
+    scene: Scene, goal: bool = True, starts: str | None = None, hull: bool = False
+) -> list[Any]:
+    """Legend handles of what :func:`draw_scene`, :func:`draw_cspace`, :func:`draw_no_go` and
+    :func:`draw_hull` draw (``starts``: the label of start dots, None: none)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles: list[Any] = []
+    if scene.obstacles:
+        handles += [
+            Patch(facecolor=OBSTACLE_COLOUR, edgecolor="0.2", label="obstacle"),
+            Line2D([], [], ls="--", lw=0.8, color=CSPACE_COLOUR, label="grown by the robot"),
+        ]
+        if scene.safety_distance > 0:
+            handles.append(
+                Patch(color=NO_GO_COLOUR, label=f"closer than d_safe = {scene.safety_distance:g} m")
+            )
+    if goal:
+        handles.append(
+            Line2D([], [], ls="", marker="o", color=GOAL_COLOUR, mec="darkgreen", label="goal")
+        )
+    if starts:
+        handles.append(Line2D([], [], ls="", marker=".", color=START_COLOUR, label=starts))
+    if hull:
+        handles.append(Patch(facecolor="none", edgecolor=HULL_COLOUR, label="robot hull"))
+    return handles
+
+
+def legend_below(ax: Any, handles: list[Any], ncol: int = 3) -> Any:
+    """A legend under the axes (it covers nothing of the drawing)."""
+    return ax.legend(
+        handles=handles,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.12),
+        ncol=min(ncol, max(1, len(handles))),
+        fontsize=7,
+        frameon=False,
+    )
 
 
 def new_figure(scene: Scene, size: float = 5.0) -> tuple[Any, Any]:
@@ -53,15 +155,13 @@ def new_figure(scene: Scene, size: float = 5.0) -> tuple[Any, Any]:
     return fig, ax
 
 
-def save_figure(fig: Any, path: str) -> None:
-    """Save a figure atomically as PNG and close it."""
-    import matplotlib.pyplot as plt
-
-    from lyapunov_policy.files import atomic_path
-
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=130, bbox_inches="tight")
-    plt.close(fig)
-
-
-__all__ = ["draw_scene", "new_figure", "save_figure"]
+__all__ = [
+    "draw_cspace",
+    "draw_hull",
+    "draw_no_go",
+    "draw_scene",
+    "legend_below",
+    "new_figure",
+    "save_figure",
+    "scene_legend_handles",
+]

@@ -15,7 +15,8 @@ float64, unit normals pointing **from each obstacle to the robot**:
 :func:`clearance_for` returns the fastest exact kernel for a robot and its obstacles; it is
 what :attr:`~lyapunov_policy.scene.scene.Scene.fast_clearance` holds (the modulation, rollouts
 and control loops use it); :attr:`~lyapunov_policy.scene.scene.Scene.clearance` is the general
-kernel behind the scene-level queries and the trajectory optimiser (docs/scenes.md#clearance). Coal (:mod:`lyapunov_policy.scene.distance`) is the independent reference.
+kernel behind the scene-level queries and the trajectory optimiser (docs/scenes.md#clearance).
+Coal (:mod:`lyapunov_policy.scene.distance`) is the independent reference.
 """
 
 from __future__ import annotations

@@ -2,8 +2,14 @@
 
 A :class:`ConvexHull` is a convex polygon (2D) or polyhedron (3D) given by its vertices in its
 own frame plus a world pose. 2D hulls are handed to coal as prisms over ``z ∈ [−h, h]``
-(:data:`PRISM_HALF_HEIGHT`); ``h`` is large compared with the scene so that EPA never prefers
-the z axis.
+(:func:`prism_half_height`: :data:`PRISM_HALF_HEIGHT` for hulls of ordinary size, scaled with
+the hull outside it); ``h`` is large compared with the hull so that EPA never prefers the z axis,
+and small enough that Qhull and coal can still resolve the hull's width beside it.
+
+Construction refuses what coal and Qhull cannot handle (``docs/limits.md``): too many vertices,
+a vertex with more neighbours than coal's ``Convex`` stores, slivers thinner than float64 can
+resolve at the hull's coordinates. Coal's own failures surface as :class:`GeometryError` naming
+the hull.
 """
 
 from __future__ import annotations
@@ -15,21 +21,43 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import ConvexHull as _QhullHull
 from scipy.spatial import QhullError
+from scipy.spatial.distance import pdist
 
+from lyapunov_policy import limits
 from lyapunov_policy.errors import GeometryError
 
 FloatArray = NDArray[np.float64]
 
-#: Half-height of the prism a 2D hull is extruded to for coal, in scene units (metres).
+#: Half-height of the prism a 2D hull of ordinary size (diameter 1 mm to 10 m) is extruded to
+#: for coal, in scene units (metres); :func:`prism_half_height` scales it outside that range.
 PRISM_HALF_HEIGHT = 10.0
 #: Relative tolerance for "this vertex lies strictly inside the hull" (non-convex input).
 _INTERIOR_TOL = 1e-9
 
 
+def prism_half_height(diameter: float) -> float:
+    """Half-height (m) of the coal prism of a 2D hull of ``diameter`` (m): 10 m for ordinary
+    hulls, the diameter itself above 10 m (so that z never wins EPA on huge hulls) and 1e4 times
+    the diameter below 1 mm (so that Qhull still resolves the hull beside the prism's height)."""
+    return max(min(PRISM_HALF_HEIGHT, 1e4 * diameter), diameter)
+
+
+def real_array(value: ArrayLike, what: str) -> FloatArray:
+    """``value`` as a float64 array; GeometryError for complex, boolean or non-numeric input
+    (NumPy would drop an imaginary part silently)."""
+    raw = np.asarray(value)
+    if raw.dtype.kind not in "iuf":
+        kind = {"c": "complex", "b": "boolean"}.get(raw.dtype.kind, f"not numeric ({raw.dtype})")
+        raise GeometryError(f"{what} must be real numbers, got {kind} values")
+    return raw.astype(np.float64, copy=False)
+
+
 def _as_points(vertices: ArrayLike, name: str) -> FloatArray:
     try:
-        pts = np.asarray(vertices, dtype=np.float64)
+        pts = real_array(vertices, f"hull {name!r}: vertices")
     except (TypeError, ValueError) as exc:
+        if isinstance(exc, GeometryError):
+            raise
         raise GeometryError(f"hull {name!r}: vertices are not a numeric array ({exc})") from None
     if pts.ndim != 2 or pts.shape[1] not in (2, 3):
         raise GeometryError(
@@ -42,7 +70,30 @@ def _as_points(vertices: ArrayLike, name: str) -> FloatArray:
         raise GeometryError(
             f"hull {name!r}: a {d}D hull needs at least {d + 1} vertices, got {pts.shape[0]}"
         )
+    if pts.shape[0] > limits.MAX_HULL_POINTS:
+        raise GeometryError(
+            f"hull {name!r}: {pts.shape[0]} points, more than the limit of "
+            f"{limits.MAX_HULL_POINTS} per hull; split the obstacle or simplify it"
+        )
+    _check_resolvable(pts, name)
     return pts
+
+
+def _check_resolvable(pts: FloatArray, name: str) -> None:
+    """GeometryError for a sliver that float64 cannot resolve at its coordinates: its RMS
+    thickness across the best-fitting line (plane) is below MIN_COORDINATE_WIDTH of its largest
+    coordinate. Checked before Qhull, which can loop forever on such input."""
+    centred = pts - pts.mean(axis=0)
+    sigma = np.linalg.svd(centred, compute_uv=False)  # (d,) descending
+    thickness = float(sigma[-1]) / np.sqrt(len(pts))
+    magnitude = max(float(np.abs(pts).max()), float(sigma[0]) / np.sqrt(len(pts)))
+    if magnitude > 0 and thickness < limits.MIN_COORDINATE_WIDTH * magnitude:
+        kind = "collinear" if pts.shape[1] == 2 else "coplanar"
+        raise GeometryError(
+            f"hull {name!r}: the vertices are degenerate ({kind} or a sliver): about "
+            f"{thickness:.3g} m thick at coordinates of {magnitude:.3g} m, below the limit of "
+            f"{limits.MIN_COORDINATE_WIDTH:g} of them (float64 cannot resolve it)"
+        )
 
 
 def rotation_matrix(angles: ArrayLike, dimension: int) -> FloatArray:
@@ -120,11 +171,11 @@ class ConvexHull:
         object.__setattr__(self, "facet_normals", qh2.equations[:, :d].copy())
         object.__setattr__(self, "facet_offsets", -qh2.equations[:, d].copy())
         object.__setattr__(self, "simplices", qh2.simplices.copy())
-        pos = np.asarray(self.position, dtype=np.float64)
+        pos = real_array(self.position, f"hull {self.name!r}: position")
         object.__setattr__(self, "position", np.zeros(d) if pos.size == 0 else pos.reshape(d))
-        rot = np.asarray(self.rotation, dtype=np.float64)
+        rot = real_array(self.rotation, f"hull {self.name!r}: rotation")
         object.__setattr__(self, "rotation", np.eye(d) if rot.size == 0 else rot.reshape(d, d))
-        ref = np.asarray(self.reference, dtype=np.float64)
+        ref = real_array(self.reference, f"hull {self.name!r}: reference")
         object.__setattr__(
             self, "reference", hull_pts.mean(axis=0) if ref.size == 0 else ref.reshape(d)
         )
@@ -193,6 +244,12 @@ class ConvexHull:
             )
         if int(sides) != sides or sides < 3:
             raise GeometryError(f"cylinder {name!r}: sides must be an integer >= 3, got {sides}")
+        if sides > limits.MAX_CYLINDER_SIDES:
+            raise GeometryError(
+                f"cylinder {name!r}: {sides} sides, more than the limit of "
+                f"{limits.MAX_CYLINDER_SIDES} (coal's Convex stores at most "
+                f"{limits.MAX_VERTEX_NEIGHBORS} neighbours per vertex of a cap)"
+            )
         k = int(sides)
         a = (np.arange(k) + 0.5) * (2.0 * np.pi / k)
         r = radius / np.cos(np.pi / k)
@@ -210,10 +267,10 @@ class ConvexHull:
         attrs = new.__dict__
         attrs.update(self.__dict__)
         d = self.vertices.shape[1]
-        attrs["position"] = np.asarray(position, dtype=np.float64).reshape(d)
+        attrs["position"] = real_array(position, f"hull {self.name!r}: position").reshape(d)
         attrs["_transform"] = None
         if rotation is not None:
-            rot = np.asarray(rotation, dtype=np.float64).reshape(d, d)
+            rot = real_array(rotation, f"hull {self.name!r}: rotation").reshape(d, d)
             attrs["rotation"] = rot
             attrs["_unrotated"] = bool(np.array_equal(rot, np.eye(d)))
         return new
@@ -240,30 +297,78 @@ class ConvexHull:
         return np.all(local @ self.facet_normals.T <= self.facet_offsets + margin, axis=1)
 
     # -- coal -----------------------------------------------------------------------------
+    @property
+    def diameter(self) -> float:
+        """Largest vertex-to-vertex distance, m (computed once, shared by :meth:`at`)."""
+        value = self._coal.get("diameter")
+        if value is None:
+            value = self._coal["diameter"] = float(pdist(self.vertices).max())
+        return float(value)
+
+    @property
+    def width(self) -> float:
+        """Smallest extent across a facet normal, m (the exact width in 2D, an upper bound of
+        it in 3D; computed once, shared by :meth:`at`)."""
+        value = self._coal.get("width")
+        if value is None:
+            extent = self.vertices @ self.facet_normals.T  # (n, m) n·v per facet
+            value = self._coal["width"] = float(np.min(extent.max(axis=0) - extent.min(axis=0)))
+        return float(value)
+
+    def check_coal_limits(self) -> None:
+        """GeometryError unless coal's ``Convex`` can hold this hull: a 2D polygon of at most
+        MAX_POLYGON_VERTICES vertices, a 3D triangulation whose vertices have at most
+        MAX_VERTEX_NEIGHBORS neighbours (scene files are checked with this on loading)."""
+        if self.dimension == 2 and len(self.vertices) > limits.MAX_POLYGON_VERTICES:
+            raise GeometryError(
+                f"hull {self.name!r}: a polygon of {len(self.vertices)} vertices, more than the "
+                f"limit of {limits.MAX_POLYGON_VERTICES} (coal's Convex stores at most "
+                f"{limits.MAX_VERTEX_NEIGHBORS} neighbours per vertex of the prism)"
+            )
+        if self.dimension == 3:
+            _check_neighbours(self.simplices, self.name)
+
+    @property
+    def coal_reliable(self) -> bool:
+        """Whether coal's GJK/EPA answers this hull to its usual accuracy: not tiny (width >=
+        COAL_MIN_WIDTH), not a sliver (width / diameter >= COAL_MIN_ASPECT), not huge
+        (diameter <= COAL_MAX_DIAMETER). :func:`~lyapunov_policy.scene.distance.signed_distance`
+        uses the exact kernel for a pair where either hull is not."""
+        return (
+            self.width >= limits.COAL_MIN_WIDTH
+            and self.width >= limits.COAL_MIN_ASPECT * self.diameter
+            and self.diameter <= limits.COAL_MAX_DIAMETER
+        )
+
     def coal_geometry(self) -> Any:
         """The coal ``Convex`` for this hull (built once, from an explicit triangulation: coal's
-        own ``Convex.convexHull`` crashes on degenerate input, which the constructor rejects)."""
+        own ``Convex.convexHull`` crashes on degenerate input, which the constructor rejects).
+        Coal's and Qhull's failures raise GeometryError naming the hull."""
         geom = self._coal.get("geometry")
         if geom is None:
             import coal
 
+            self.check_coal_limits()
             pts = self.vertices
             if self.dimension == 2:
                 n = len(pts)
+                h = prism_half_height(self.diameter)
                 pts = np.vstack(
-                    [
-                        np.column_stack([pts, np.full(n, -PRISM_HALF_HEIGHT)]),
-                        np.column_stack([pts, np.full(n, PRISM_HALF_HEIGHT)]),
-                    ]
+                    [np.column_stack([pts, np.full(n, -h)]), np.column_stack([pts, np.full(n, h)])]
                 )
-            tri = _QhullHull(pts).simplices
-            verts = coal.StdVec_Vec3s()
-            for v in pts:
-                verts.append(np.ascontiguousarray(v, dtype=np.float64))
-            tris = coal.StdVec_Triangle()
-            for s in tri:
-                tris.append(coal.Triangle(int(s[0]), int(s[1]), int(s[2])))
-            geom = coal.Convex(verts, tris)
+            try:
+                tri = _QhullHull(pts).simplices
+                verts = coal.StdVec_Vec3s()
+                for v in pts:
+                    verts.append(np.ascontiguousarray(v, dtype=np.float64))
+                tris = coal.StdVec_Triangle()
+                for s in tri:
+                    tris.append(coal.Triangle(int(s[0]), int(s[1]), int(s[2])))
+                geom = coal.Convex(verts, tris)
+            except (QhullError, RuntimeError, ValueError) as exc:
+                raise GeometryError(
+                    f"hull {self.name!r}: coal cannot build its shape: {str(exc).strip()[:300]}"
+                ) from None
             self._coal["geometry"] = geom
         return geom
 
@@ -288,3 +393,19 @@ class ConvexHull:
                     tf.setRotation(np.ascontiguousarray(self.rotation))
             object.__setattr__(self, "_transform", tf)
         return tf
+
+
+def _check_neighbours(simplices: NDArray[np.intp], name: str) -> None:
+    """GeometryError when a vertex of the triangulation has more neighbours than coal's
+    ``Convex`` can store (a face of many vertices, e.g. a cylinder cap, is triangulated as a fan
+    from one of them)."""
+    edges = np.sort(
+        np.vstack([simplices[:, [0, 1]], simplices[:, [1, 2]], simplices[:, [2, 0]]]), 1
+    )
+    degree = int(np.bincount(np.unique(edges, axis=0).ravel()).max())
+    if degree > limits.MAX_VERTEX_NEIGHBORS:
+        raise GeometryError(
+            f"hull {name!r}: a vertex has {degree} neighbours in the triangulation, more than "
+            f"coal's limit of {limits.MAX_VERTEX_NEIGHBORS} (a face with too many vertices); "
+            "use fewer vertices on that face"
+        )

@@ -4,7 +4,7 @@ The readers here turn the tables of a scene file into validated values (vectors,
 :class:`~lyapunov_policy.scene.hull.ConvexHull` objects, settings); :func:`~lyapunov_policy.
 scene.scene.parse_scene` puts them together into a :class:`~lyapunov_policy.scene.scene.Scene`.
 Every problem raises :class:`~lyapunov_policy.errors.SceneError` (``docs/scenes.md`` lists the
-keys).
+keys, ``docs/limits.md`` the limits on sizes and scales that are checked here).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from lyapunov_policy import limits
 from lyapunov_policy.errors import GeometryError, SceneError, SettingsError
 from lyapunov_policy.scene.hull import ConvexHull
 from lyapunov_policy.settings import Settings
@@ -84,6 +85,10 @@ def vector(ctx: Context, key: str, value: Any, d: int, allow_scalar: bool = Fals
     arr = np.asarray(value, dtype=np.float64)
     if not np.all(np.isfinite(arr)):
         raise ctx.err(key, f"values must be finite, got {value!r}")
+    if np.any(np.abs(arr) > limits.MAX_COORDINATE):
+        raise ctx.err(
+            key, f"values must lie within ±{limits.MAX_COORDINATE:g} (the limit), got {value!r}"
+        )
     return arr
 
 
@@ -96,6 +101,8 @@ def number(ctx: Context, key: str, value: Any, positive: bool = True) -> float:
         raise ctx.err(key, f"must be finite, got {value!r}")
     if positive and v <= 0:
         raise ctx.err(key, f"must be > 0, got {value!r}")
+    if abs(v) > limits.MAX_COORDINATE:
+        raise ctx.err(key, f"must lie within ±{limits.MAX_COORDINATE:g} (the limit), got {value!r}")
     return v
 
 
@@ -106,7 +113,9 @@ def hull(ctx: Context, key: str, table: Any, d: int, default_name: str) -> Conve
     if not isinstance(table, dict):
         raise ctx.err(key, "expected a table with 'vertices', 'box' or 'cylinder'")
     check_keys(ctx, table, _HULL_KEYS, f"{key}.")
-    name = str(table.get("name", default_name))
+    name = table.get("name", default_name)
+    if not isinstance(name, str) or not name:
+        raise ctx.err(f"{key}.name", f"expected a non-empty string, got {name!r}")
     shapes = [k for k in ("vertices", "box", "cylinder") if k in table]
     if len(shapes) != 1:
         raise ctx.err(key, "give exactly one of 'vertices', 'box' or 'cylinder'")
@@ -116,6 +125,7 @@ def hull(ctx: Context, key: str, table: Any, d: int, default_name: str) -> Conve
         if "reference" in table:
             ref = vector(ctx, f"{key}.reference", table["reference"], d)
             out = ConvexHull(out.vertices, name=name, reference=ref)
+        out.check_coal_limits()
     except GeometryError as exc:
         raise ctx.err(key, str(exc)) from None
     return out
@@ -133,6 +143,12 @@ def _cylinder(ctx: Context, key: str, cyl: Any, d: int, name: str) -> ConvexHull
     sides = cyl.get("sides", 32)
     if not isinstance(sides, int) or isinstance(sides, bool) or sides < 3:
         raise ctx.err(f"{key}.cylinder.sides", f"expected an integer >= 3, got {sides!r}")
+    if sides > limits.MAX_CYLINDER_SIDES:
+        raise ctx.err(
+            f"{key}.cylinder.sides",
+            f"{sides} sides, more than the limit of {limits.MAX_CYLINDER_SIDES} (coal's Convex "
+            f"stores at most {limits.MAX_VERTEX_NEIGHBORS} neighbours per vertex of a cap)",
+        )
     return ConvexHull.cylinder(
         vector(ctx, f"{key}.cylinder.center", cyl["center"], 3),
         number(ctx, f"{key}.cylinder.radius", cyl["radius"]),
@@ -145,6 +161,14 @@ def _cylinder(ctx: Context, key: str, cyl: Any, d: int, name: str) -> ConvexHull
 def _vertices(ctx: Context, key: str, verts: Any, d: int, name: str) -> ConvexHull:
     if not isinstance(verts, list) or not all(isinstance(v, list) for v in verts):
         raise ctx.err(f"{key}.vertices", "expected a list of points")
+    n_max = limits.MAX_POLYGON_VERTICES if d == 2 else limits.MAX_HULL_VERTICES
+    if len(verts) > n_max:
+        why = " (coal's limit on a 2D prism)" if d == 2 else ""
+        raise ctx.err(
+            f"{key}.vertices",
+            f"{len(verts)} vertices, more than the limit of {n_max} per {d}D hull{why}; "
+            "split the obstacle into several convex hulls or simplify it",
+        )
     pts = [vector(ctx, f"{key}.vertices[{i}]", v, d) for i, v in enumerate(verts)]
     return ConvexHull(np.array(pts).reshape(-1, d), name=name)
 
@@ -173,10 +197,21 @@ def _box(ctx: Context, key: str, box: Any, d: int, name: str) -> ConvexHull:
 def read_toml(text: str, where: str) -> tuple[Context, dict[str, Any]]:
     """The decoded top-level table, its keys checked and the required ones present."""
     ctx = Context(where)
+    if not isinstance(text, str):
+        raise SceneError(f"{where}: the scene must be TOML text, got {type(text).__name__}")
+    if len(text) > limits.MAX_SCENE_FILE_BYTES:
+        raise SceneError(
+            f"{where}: the scene text has {len(text)} characters, more than the limit of "
+            f"{limits.MAX_SCENE_FILE_BYTES}"
+        )
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"{where}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise SceneError(
+            f"{where}: not a usable scene: arrays or tables nested too deeply"
+        ) from None
     check_keys(ctx, data, _TOP_KEYS, "")
     for key in _REQUIRED:
         if key not in data:
@@ -186,9 +221,9 @@ def read_toml(text: str, where: str) -> tuple[Context, dict[str, Any]]:
 
 def read_dimension(ctx: Context, data: dict[str, Any]) -> int:
     d = data["dimension"]
-    if d not in (2, 3) or isinstance(d, bool):
-        raise ctx.err("dimension", f"must be 2 or 3, got {d!r}")
-    return int(d)
+    if not isinstance(d, int) or isinstance(d, bool) or d not in (2, 3):
+        raise ctx.err("dimension", f"must be the integer 2 or 3, got {d!r}")
+    return d
 
 
 def read_string(ctx: Context, data: dict[str, Any], key: str, default: str, empty: bool) -> str:
@@ -209,12 +244,33 @@ def read_workspace(
     if np.any(lower >= upper):
         i = int(np.argmax(lower >= upper))
         raise ctx.err("lower", f"lower[{i}] = {lower[i]} must be < upper[{i}] = {upper[i]}")
+    scale = float(np.max(upper - lower))
+    if scale < limits.MIN_SCENE_SCALE:
+        raise ctx.err(
+            "upper",
+            f"the workspace's largest side is {scale:g} m, below the limit of "
+            f"{limits.MIN_SCENE_SCALE:g} m",
+        )
     vlim = vector(ctx, "velocity_limit", data["velocity_limit"], d, allow_scalar=True)
     if np.any(vlim <= 0):
         raise ctx.err("velocity_limit", f"every entry must be > 0, got {vlim.tolist()}")
+    # The time to cross the workspace at the limit sets the trajectories' durations and dt.
+    slow, fast = scale / float(np.min(vlim)), scale / float(np.max(vlim))
+    if slow > limits.MAX_DURATION or fast < limits.MIN_DURATION:
+        raise ctx.err(
+            "velocity_limit",
+            f"crossing the workspace ({scale:g} m) at {vlim.tolist()} m/s takes "
+            f"{fast:.3g}..{slow:.3g} s, outside the limits [{limits.MIN_DURATION:g}, "
+            f"{limits.MAX_DURATION:g}] s",
+        )
     dsafe = number(ctx, "safety_distance", data["safety_distance"], positive=False)
     if dsafe < 0:
         raise ctx.err("safety_distance", f"must be >= 0, got {dsafe}")
+    if dsafe > scale:
+        raise ctx.err(
+            "safety_distance",
+            f"{dsafe:g} m is larger than the workspace ({scale:g} m): no position is free",
+        )
     return goal, lower, upper, vlim, dsafe
 
 
@@ -232,6 +288,10 @@ def read_obstacles(ctx: Context, data: dict[str, Any], d: int) -> list[ConvexHul
     raw = data.get("obstacles", [])
     if not isinstance(raw, list):
         raise ctx.err("obstacles", "expected an array of tables ([[obstacles]])")
+    if len(raw) > limits.MAX_OBSTACLES:
+        raise ctx.err(
+            "obstacles", f"{len(raw)} obstacles, more than the limit of {limits.MAX_OBSTACLES}"
+        )
     out: list[ConvexHull] = []
     names: set[str] = set()
     for i, o in enumerate(raw):
@@ -271,4 +331,32 @@ def read_seds(ctx: Context, data: dict[str, Any]) -> int | None:
     k = seds.get("components")
     if k is not None and (not isinstance(k, int) or isinstance(k, bool) or k < 1):
         raise ctx.err("seds.components", f"expected a positive integer, got {k!r}")
+    if k is not None and k > limits.MAX_SEDS_COMPONENTS:
+        raise ctx.err(
+            "seds.components",
+            f"{k} components, more than the limit of {limits.MAX_SEDS_COMPONENTS}",
+        )
     return k
+
+
+def check_sizes(
+    ctx: Context, lower: FloatArray, upper: FloatArray, hulls: tuple[ConvexHull, ...]
+) -> None:
+    """Each hull's width and diameter against the scene scale (the workspace's largest side):
+    slivers thinner than MIN_RELATIVE_WIDTH of it and hulls larger than MAX_RELATIVE_EXTENT
+    times it are refused before any distance query sees them."""
+    scale = float(np.max(upper - lower))
+    for i, h in enumerate(hulls):
+        key = "robot" if i == 0 else f"obstacles[{i - 1}]"
+        if h.width < limits.MIN_RELATIVE_WIDTH * scale:
+            raise ctx.err(
+                key,
+                f"hull {h.name!r} is a sliver: {h.width:.3g} m wide, below the limit of "
+                f"{limits.MIN_RELATIVE_WIDTH:g} × the scene scale ({scale:g} m)",
+            )
+        if h.diameter > limits.MAX_RELATIVE_EXTENT * scale:
+            raise ctx.err(
+                key,
+                f"hull {h.name!r} is {h.diameter:.3g} m across, above the limit of "
+                f"{limits.MAX_RELATIVE_EXTENT:g} × the scene scale ({scale:g} m)",
+            )

@@ -2,25 +2,31 @@
 
 A scene is a TOML file; every key is documented in ``docs/scenes.md``. :func:`load_scene`
 takes a built-in name (``hallway``, ``cross``, ``shelf``) or a path, validates everything
-(:mod:`lyapunov_policy.scene.parse` reads each table) and returns a frozen :class:`Scene`.
-Errors are :class:`~lyapunov_policy.errors.SceneError` naming the file, the key and the problem.
+(:mod:`lyapunov_policy.scene.parse` reads each table, sizes against ``docs/limits.md``) and
+returns a frozen :class:`Scene`. Errors are :class:`~lyapunov_policy.errors.SceneError` naming
+the file, the key and the problem; the queries (:meth:`Scene.distances`, ...) raise
+:class:`~lyapunov_policy.errors.GeometryError` for NaN, infinite or complex positions.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from lyapunov_policy.errors import SceneError
+from lyapunov_policy import limits
+from lyapunov_policy.errors import GeometryError, SceneError
 from lyapunov_policy.scene import parse
 from lyapunov_policy.scene.clearance import Clearance, TranslationalClearance, clearance_for
-from lyapunov_policy.scene.hull import ConvexHull
+from lyapunov_policy.scene.hull import ConvexHull, real_array
+from lyapunov_policy.scene.toml_writer import scene_toml
 from lyapunov_policy.settings import Settings
 
 FloatArray = NDArray[np.float64]
@@ -38,8 +44,17 @@ class DemonstrationSettings(Settings):
 
     def validate(self) -> None:
         self.positive("grid_step")
-        self.require(self.via_points >= 1, f"via_points must be >= 1, got {self.via_points}")
+        n_max = limits.MAX_VIA_POINTS
+        self.require(
+            1 <= self.via_points <= n_max,
+            f"via_points must be in [1, {n_max}] (the limit), got {self.via_points}",
+        )
         self.positive("duration", allow_none=True)
+        t_max = limits.MAX_DURATION
+        self.require(
+            self.duration is None or self.duration <= t_max,
+            f"duration must be <= {t_max:g} s (the limit), got {self.duration}",
+        )
 
 
 @dataclass(frozen=True)
@@ -53,7 +68,15 @@ class EvaluationSettings(Settings):
 
     def validate(self) -> None:
         self.positive("dt", "tolerance")
-        self.require(self.steps >= 1, f"steps must be >= 1, got {self.steps}")
+        n_max = limits.MAX_STEPS
+        self.require(
+            1 <= self.steps <= n_max, f"steps must be in [1, {n_max}] (the limit), got {self.steps}"
+        )
+        t_max = limits.MAX_DURATION
+        self.require(
+            self.dt * self.steps <= t_max,
+            f"dt·steps = {self.dt * self.steps:g} s must be <= {t_max:g} s (the limit)",
+        )
         self.positive("dense_grid_step", allow_none=True)
 
 
@@ -125,9 +148,40 @@ class Scene:
             return self.clearance
         return clearance_for(self.robot, self.obstacle_hulls)
 
+    def check_positions(self, positions: ArrayLike) -> FloatArray:
+        """(B, d) float64 positions from (B, d) or (d,); GeometryError for another shape or
+        complex, NaN or infinite values."""
+        x = np.atleast_2d(real_array(positions, f"scene {self.name!r}: positions"))
+        if x.ndim != 2 or x.shape[1] != self.dimension:
+            raise GeometryError(
+                f"scene {self.name!r}: positions must have shape (B, {self.dimension}), "
+                f"got {np.shape(positions)}"
+            )
+        bad = ~np.isfinite(x)
+        if bad.any():
+            row = int(np.argwhere(bad)[0][0])
+            raise GeometryError(
+                f"scene {self.name!r}: positions contain NaN or infinite values (first at row "
+                f"{row}: {x[row].tolist()})"
+            )
+        return x
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "<dict>") -> Scene:
+        """A validated scene from a dict in the scene-file layout (``docs/scenes.md``):
+        top-level keys, ``robot`` and ``demonstrations``/``evaluation``/``seds`` as dicts,
+        ``obstacles`` as a list of dicts; arrays may be NumPy. It is written out as TOML text
+        and read by :func:`parse_scene`, so it is checked exactly as a file is (``where`` names
+        the source in errors); ``source`` holds that text. See also
+        :class:`~lyapunov_policy.scene.builder.SceneBuilder`."""
+        return parse_scene(scene_toml(data, where), where=where)
+
     def distances(self, positions: ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """Signed distances (B, n_obs) and normals (B, n_obs, d), obstacle to robot."""
-        x = np.atleast_2d(np.asarray(positions, dtype=np.float64))
+        """Signed distances (B, n_obs) and normals (B, n_obs, d), obstacle to robot.
+
+        GeometryError for positions of the wrong shape or with complex, NaN or infinite values.
+        """
+        x = self.check_positions(positions)
         if self.clearance is None:
             return np.full((len(x), 0), np.inf), np.zeros((len(x), 0, self.dimension))
         return self.clearance(x)
@@ -138,20 +192,28 @@ class Scene:
         return d.min(axis=1) if d.shape[1] else np.full(len(d), np.inf)
 
     def within_limits(self, positions: ArrayLike, tol: float = 1e-9) -> NDArray[np.bool_]:
-        x = np.atleast_2d(np.asarray(positions, dtype=np.float64))
+        x = self.check_positions(positions)
         return np.all((x >= self.lower - tol) & (x <= self.upper + tol), axis=1)
 
     def is_free(self, positions: ArrayLike, margin: float | None = None) -> NDArray[np.bool_]:
         """(B,) inside the limits and at least ``margin`` (default d_safe) from every obstacle."""
         m = self.safety_distance if margin is None else margin
-        x = np.atleast_2d(np.asarray(positions, dtype=np.float64))
+        x = self.check_positions(positions)
         return self.within_limits(x) & (self.min_distance(x) >= m)
 
     def grid(self, step: float | None = None) -> FloatArray:
         """(K, d) grid points lower + k·step inside the limits (K grows as (extent/step)^d)."""
         h = self.demonstrations.grid_step if step is None else step
+        if isinstance(h, bool) or not isinstance(h, int | float | np.floating | np.integer):
+            raise SceneError(f"scene {self.name!r}: grid step must be a number, got {h!r}")
         if not (h > 0 and math.isfinite(h)):
             raise SceneError(f"scene {self.name!r}: grid step must be > 0, got {h}")
+        count = grid_points(self.lower, self.upper, float(h))
+        if count > limits.MAX_GRID_POINTS:
+            raise SceneError(
+                f"scene {self.name!r}: grid step {h} gives {count:.3g} grid points, more than "
+                f"the limit of {limits.MAX_GRID_POINTS}"
+            )
         axes = [
             np.arange(lo, hi + 1e-9 * max(1.0, hi - lo), h)
             for lo, hi in zip(self.lower, self.upper, strict=True)
@@ -167,6 +229,15 @@ class Scene:
     def dense_starts(self) -> FloatArray:
         step = self.evaluation.dense_grid_step or self.demonstrations.grid_step / 3.0
         return self.valid_starts(step)
+
+
+def grid_points(lower: FloatArray, upper: FloatArray, step: float) -> float:
+    """How many points :meth:`Scene.grid` makes for ``step`` (a float: it may be astronomic)."""
+    count = 1.0
+    for lo, hi in zip(lower, upper, strict=True):
+        n = float(hi - lo) / step
+        count *= math.floor(n + 1e-9) + 1.0 if n < 1e300 else math.inf
+    return count
 
 
 # --------------------------------------------------------------------------------------------
@@ -189,6 +260,8 @@ def parse_scene(text: str, where: str = "<string>") -> Scene:
     evaluation = parse.read_settings(ctx, data, "evaluation", EvaluationSettings)
     seds_components = parse.read_seds(ctx, data)
     desc = parse.read_string(ctx, data, "description", "", empty=True)
+    parse.check_sizes(ctx, lower, upper, (robot, *(o.hull for o in obstacles)))
+    _check_grids(ctx, data, lower, upper, demo, evaluation)
     scene = Scene(
         name=name,
         dimension=d,
@@ -210,6 +283,38 @@ def parse_scene(text: str, where: str = "<string>") -> Scene:
     return scene
 
 
+def _check_grids(
+    ctx: parse.Context,
+    data: dict[str, Any],
+    lower: FloatArray,
+    upper: FloatArray,
+    demo: DemonstrationSettings,
+    evaluation: EvaluationSettings,
+) -> None:
+    """The grids a file asks for stay within MAX_GRID_POINTS: the start grid and the dense
+    grid when the file sets ``grid_step`` (the dense one is a third of it unless
+    ``dense_grid_step`` is set too), and an explicit ``dense_grid_step``. A scene that keeps the
+    default step is refused only when a grid is built (:meth:`Scene.grid`): a large workspace
+    with no demonstrations to plan (LASA, a wide test scene) stays usable."""
+    dense = evaluation.dense_grid_step
+    steps = []
+    if "grid_step" in (data.get("demonstrations") or {}):
+        steps.append(("demonstrations.grid_step", demo.grid_step))
+        if dense is None:
+            steps.append(("demonstrations.grid_step", demo.grid_step / 3.0))
+    if dense is not None:
+        steps.append(("evaluation.dense_grid_step", dense))
+    for key, step in steps:
+        count = grid_points(lower, upper, step)
+        if count > limits.MAX_GRID_POINTS:
+            what = "" if dense is not None or key.startswith("evaluation") else " (dense grid: /3)"
+            raise ctx.err(
+                key,
+                f"a step of {step:g} m gives {count:.3g} grid points{what}, more than the limit "
+                f"of {limits.MAX_GRID_POINTS}; use a larger step",
+            )
+
+
 def _check_goal(ctx: parse.Context, scene: Scene) -> None:
     """The goal lies inside the limits and at least d_safe from every obstacle."""
     goal, dsafe = scene.goal, scene.safety_distance
@@ -226,9 +331,16 @@ def _check_goal(ctx: parse.Context, scene: Scene) -> None:
 
 
 def load_scene(name_or_path: str | Path) -> Scene:
-    """Load a built-in scene by name (``hallway``, ``cross``) or a scene TOML file by path."""
+    """Load a built-in scene by name (``hallway``, ``cross``, ``shelf``) or a scene TOML file.
+
+    A built-in name always means the built-in scene (a file or folder of that name in the
+    working directory does not shadow it); to load a file of that name, pass a path with a
+    separator (``./shelf``). A directory is never taken as a scene file.
+    """
+    if not isinstance(name_or_path, str | Path):
+        raise SceneError(f"load_scene: expected a scene name or path, got {name_or_path!r}")
     s = str(name_or_path)
-    if s in BUILTIN_SCENES and not Path(s).exists():
+    if s in BUILTIN_SCENES:
         text = (
             resources.files("lyapunov_policy.scene.builtin")
             .joinpath(f"{s}.toml")
@@ -236,9 +348,17 @@ def load_scene(name_or_path: str | Path) -> Scene:
         )
         return parse_scene(text, where=f"builtin:{s}")
     path = Path(s)
+    if path.is_dir():
+        raise SceneError(f"{s}: is a directory, not a scene file")
     if not path.is_file():
         raise SceneError(f"{s}: no such scene file (built-in scenes: {', '.join(BUILTIN_SCENES)})")
     try:
+        size = path.stat().st_size
+        if size > limits.MAX_SCENE_FILE_BYTES:
+            raise SceneError(
+                f"{s}: the scene file has {size} bytes, more than the limit of "
+                f"{limits.MAX_SCENE_FILE_BYTES}"
+            )
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise SceneError(f"{s}: cannot read the scene file: {exc}") from None

@@ -34,7 +34,12 @@ from lyapunov_policy.learning.lyapunov.violations import count_violations
 from lyapunov_policy.learning.lyapunov.weights import FloatArray
 from lyapunov_policy.learning.result import TrainResult
 from lyapunov_policy.learning.speed import default_speed
+from lyapunov_policy.log import get_logger
 from lyapunov_policy.policy import SpeedProfile, load_policy
+
+#: s between checkpoints when a checkpoint file is given and ``checkpoint_every`` is not.
+DEFAULT_CHECKPOINT_EVERY = 60.0
+logger = get_logger(__name__)
 
 
 def fit_lyapunov(
@@ -44,6 +49,7 @@ def fit_lyapunov(
     seed: int = 0,
     progress: bool = True,
     resume_from: str | Path | LyapunovPolicy | None = None,
+    checkpoint: str | Path | None = None,
     **overrides: Any,
 ) -> TrainResult:
     """Learn V from ``demos`` (eq. 13) and return the gradient policy in a TrainResult.
@@ -67,6 +73,11 @@ def fit_lyapunov(
     moments, epoch), the run continues exactly where it stopped; ``epochs`` counts the epochs
     of this call.
 
+    ``checkpoint``: a model file written (atomically) every ``checkpoint_every`` s of wall
+    time (a setting; default 60 s when ``checkpoint`` is given) with the last iterate and its
+    full training state, so a killed run resumes from it with ``resume_from=checkpoint``
+    (exactly, up to the convergence bookkeeping); it is left in place at the end.
+
     Bad input raises :class:`DatasetError` (non-finite values, demonstrations that do not end
     at the goal — see ``end_tolerance`` — or no usable pair); zero-length velocities are dropped
     from the direction term and counted in ``info``; a non-finite loss raises
@@ -76,7 +87,8 @@ def fit_lyapunov(
     t_start = time.perf_counter()
     run = _setup(demos, settings, device, seed, resume_from, overrides)
     loop = _Loop(epoch=run.epoch0)
-    _train(run, loop, seed, progress, t_start)
+    saver = None if checkpoint is None else _Checkpoint(Path(checkpoint), run, seed, t_start)
+    _train(run, loop, seed, progress, t_start, saver)
     return _result(run, loop, seed, time.perf_counter() - t_start)
 
 
@@ -237,8 +249,44 @@ def _restore(run: _Run, resumed: LyapunovPolicy) -> None:
 # ---------------------------------------------------------------------------------------------
 
 
-def _train(run: _Run, loop: _Loop, seed: int, progress: bool, t_start: float) -> None:
-    """Run epochs until convergence or the budget, with a progress bar and ``threads``."""
+@dataclass
+class _Checkpoint:
+    """Writes the last iterate with its training state to ``path`` every ``every`` s."""
+
+    path: Path
+    run: _Run
+    seed: int
+    t_start: float
+    every: float = DEFAULT_CHECKPOINT_EVERY
+    last: float = field(default_factory=time.perf_counter)
+
+    def __post_init__(self) -> None:
+        self.every = self.run.s.optimiser.checkpoint_every or DEFAULT_CHECKPOINT_EVERY
+
+    def maybe_save(self, epoch: int) -> None:
+        now = time.perf_counter()
+        if now - self.last < self.every:
+            return
+        run = self.run
+        state = run.trainer.state(epoch, run.fingerprint, run.elapsed0 + now - self.t_start)
+        policy = LyapunovPolicy.from_weights(
+            run.demos.goal, run.scale, run.hidden, state.weights, run.speed, run.s, state
+        )
+        policy.info = {"status": "checkpoint", "epochs": epoch, "seed": self.seed}
+        policy.save(self.path)
+        self.last = time.perf_counter()
+
+
+def _train(
+    run: _Run,
+    loop: _Loop,
+    seed: int,
+    progress: bool,
+    t_start: float,
+    checkpoint: _Checkpoint | None = None,
+) -> None:
+    """Run epochs until convergence or the budget, with a progress bar and ``threads``;
+    ``checkpoint`` saves the run every so often."""
     from tqdm import tqdm
 
     s = run.s
@@ -257,6 +305,8 @@ def _train(run: _Run, loop: _Loop, seed: int, progress: bool, t_start: float) ->
     try:
         for _ in range(s.optimiser.epochs):
             row = _epoch(run, loop, seed, t_start)
+            if checkpoint is not None:
+                checkpoint.maybe_save(loop.epoch)
             bar.update(1)
             bar.set_postfix(_postfix(row, run))
             if _converged(run, loop, row):
@@ -381,5 +431,5 @@ def _warn_violated(run: _Run, stop_reason: str, violations: dict[str, int]) -> N
         + ": the learned V is NOT a valid Lyapunov function of the data (raise "
         "epochs/time_budget)"
     )
-    print(f"lyapunov-policy: WARNING: {msg}", file=sys.stderr)
+    logger.warning("lyapunov-policy: WARNING: %s", msg)
     warnings.warn(msg, RuntimeWarning, stacklevel=4)

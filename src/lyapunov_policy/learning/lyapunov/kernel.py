@@ -105,7 +105,13 @@ class NumpyLyapunov:
         hidden [(W (in, out), b (out,))], w_out (H_L,), b_out, φ(0) of :meth:`single` and φ(0)
         of :meth:`batch` (arrays are the kernel's own: do not modify)."""
         lay = self._layers[precision]
-        return list(zip(lay.w, lay.b, strict=True)), lay.w_out, lay.b_out, self._phi0_single, lay.phi0
+        return (
+            list(zip(lay.w, lay.b, strict=True)),
+            lay.w_out,
+            lay.b_out,
+            self._phi0_single,
+            lay.phi0,
+        )
 
     # -- one state -------------------------------------------------------------------------------
     def _single_phi(self, u: FloatArray) -> float:

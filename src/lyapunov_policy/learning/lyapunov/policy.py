@@ -26,9 +26,17 @@ from lyapunov_policy.learning.lyapunov.weights import (
     checked_architecture,
     layers_from_arrays,
     parameter_shapes,
+    read_hidden,
 )
 from lyapunov_policy.numerics import unit_rows
-from lyapunov_policy.policy import Policy, SpeedProfile
+from lyapunov_policy.policy import (
+    MAX_DIMENSION,
+    Policy,
+    SpeedProfile,
+    config_array,
+    config_goal,
+    config_number,
+)
 from lyapunov_policy.settings import settings_dict, settings_from_dict
 
 if TYPE_CHECKING:
@@ -80,22 +88,58 @@ class TrainingState:
         }
 
     @classmethod
-    def from_file(cls, tensors: dict[str, FloatArray], tcfg: dict[str, Any]) -> TrainingState:
-        """Inverse of :meth:`tensors` and :meth:`config`."""
+    def from_file(
+        cls,
+        tensors: dict[str, FloatArray],
+        tcfg: Any,
+        shapes: dict[str, tuple[int, ...]] | None = None,
+    ) -> TrainingState:
+        """Inverse of :meth:`tensors` and :meth:`config`; every value is checked
+        (:class:`ModelFileError` naming the field), the last iterate's weights against the
+        network's parameter ``shapes`` when given."""
+        if not isinstance(tcfg, dict):
+            raise ModelFileError(f"config field 'training' must be a table, got {tcfg!r:.40}")
+        if not isinstance(tcfg.get("fingerprint"), str):
+            raise ModelFileError("config field 'training.fingerprint' must be a string")
+        last = tcfg.get("last_violation")
+        if not (isinstance(last, int | float) and not isinstance(last, bool) and last >= 0):
+            raise ModelFileError(
+                f"config field 'training.last_violation' must be a number >= 0, got {last!r}"
+            )
+        lam = {}
+        for name in ("lambda_positivity", "lambda_decrease", "lambda_workspace"):
+            key = f"train.{name}"
+            if key not in tensors and name == "lambda_workspace":
+                lam[name] = np.zeros(0)
+                continue
+            n = np.shape(tensors.get(key, np.zeros((0, 0))))
+            lam[name] = config_array(tensors, key, n[:1] if len(n) == 1 else (-1,), "a vector")
+        if lam["lambda_positivity"].shape != lam["lambda_decrease"].shape:
+            raise ModelFileError(
+                "arrays 'train.lambda_positivity' and 'train.lambda_decrease' differ in length "
+                f"({lam['lambda_positivity'].size} and {lam['lambda_decrease'].size})"
+            )
+        weights = {k[10:]: v for k, v in tensors.items() if k.startswith("train.net.")}
+        adam = {k[11:]: v for k, v in tensors.items() if k.startswith("train.adam.")}
+        if shapes is not None:
+            try:
+                check_weights(weights, shapes, (), 0)
+            except ModelFileError as exc:
+                raise ModelFileError(f"training state (train.net.*): {exc}") from None
+        for k, v in adam.items():
+            config_array(adam, k, tuple(np.shape(v)))
         return cls(
-            epoch=int(tcfg["epoch"]),
-            mu=float(tcfg["mu"]),
-            lambda_positivity=np.asarray(tensors["train.lambda_positivity"]),
-            lambda_decrease=np.asarray(tensors["train.lambda_decrease"]),
-            last_violation=float(tcfg["last_violation"]),
-            weights={k[10:]: v for k, v in tensors.items() if k.startswith("train.net.")},
-            adam={k[11:]: v for k, v in tensors.items() if k.startswith("train.adam.")},
-            adam_step=int(tcfg["adam_step"]),
-            fingerprint=str(tcfg["fingerprint"]),
-            elapsed=float(tcfg.get("elapsed", 0.0)),
-            lambda_workspace=np.asarray(
-                tensors.get("train.lambda_workspace", np.zeros(0)), dtype=np.float64
-            ),
+            epoch=config_number(tcfg, "epoch", "training", 0, integer=True),
+            mu=config_number(tcfg, "mu", "training", 0.0, inclusive=False),
+            lambda_positivity=lam["lambda_positivity"],
+            lambda_decrease=lam["lambda_decrease"],
+            last_violation=float(last),
+            weights=weights,
+            adam=adam,
+            adam_step=config_number(tcfg, "adam_step", "training", 0, integer=True),
+            fingerprint=tcfg["fingerprint"],
+            elapsed=config_number({"elapsed": 0.0, **tcfg}, "elapsed", "training", 0.0),
+            lambda_workspace=lam["lambda_workspace"],
         )
 
 
@@ -231,9 +275,9 @@ class LyapunovPolicy(Policy):
             direction = self.direction(x)
         return self.speed.apply(direction, x, self.goal)
 
-    def velocity_and_value(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def batch_velocity_and_value(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Velocities (B, d) and V (B,) at positions x (B, d) from one network pass (the
-        gradient pass yields V too); rollouts and the modulation use it."""
+        gradient pass yields V too), unchecked; rollouts and the modulation use it."""
         if x.shape[0] == 1:
             d, v = self.query(x[0])
             return self.speed.apply(d[None, :], x, self.goal), np.array([v])
@@ -268,25 +312,29 @@ class LyapunovPolicy(Policy):
 
     @classmethod
     def from_state(cls, tensors: dict[str, FloatArray], config: dict[str, Any]) -> Policy:
+        """The policy of a model file's arrays and config; every value is checked before
+        anything is allocated (:class:`ModelFileError` naming the field)."""
+        d = config_number(config, "dimension", "", 1, maximum=MAX_DIMENSION, integer=True)
+        hidden = read_hidden(config.get("hidden"), d)  # before any array of that size
+        goal = config_goal(tensors, d)
+        scale = config_number(config, "scale", "", 0.0, inclusive=False)
+        speed = SpeedProfile.from_config(config.get("speed"), d)
+        weights = {k[4:]: v for k, v in tensors.items() if k.startswith("net.")}
+        shapes = parameter_shapes(d, hidden)
+        check_weights(weights, shapes, hidden, d)
+        raw_settings = config.get("settings", {})
+        if not isinstance(raw_settings, dict):
+            raise ModelFileError("config field 'settings' must be a table")
+        info = config.get("info", {})
+        if not isinstance(info, dict):
+            raise ModelFileError("config field 'info' must be a table")
         try:
-            d = int(config["dimension"])
-            goal = np.asarray(tensors["goal"], dtype=np.float64)
-            if goal.shape != (d,):
-                raise ModelFileError(f"goal has shape {goal.shape}, the config says {d}D")
-            weights = {k[4:]: v for k, v in tensors.items() if k.startswith("net.")}
-            speed = SpeedProfile.from_config(config["speed"])
-            settings = settings_from_dict(LyapunovSettings, config.get("settings", {}))
-            tcfg = config.get("training")
-            ts = None if tcfg is None else TrainingState.from_file(tensors, tcfg)
-            return cls.from_weights(
-                goal,
-                float(config["scale"]),
-                config["hidden"],
-                weights,
-                speed,
-                settings,
-                ts,
-                config.get("info", {}),
-            )
-        except (TrainingError, SettingsError) as exc:
+            settings = settings_from_dict(LyapunovSettings, raw_settings)
+        except SettingsError as exc:
+            raise ModelFileError(f"config field 'settings': {exc}") from None
+        tcfg = config.get("training")
+        ts = None if tcfg is None else TrainingState.from_file(tensors, tcfg, shapes)
+        try:
+            return cls.from_weights(goal, scale, hidden, weights, speed, settings, ts, info)
+        except TrainingError as exc:
             raise ModelFileError(f"the lyapunov model config is invalid: {exc}") from None

@@ -76,6 +76,8 @@ class OptimiserSettings(Settings):
     batch_size: int | None = None  # points per mini-batch; None: P/8 clipped to [256, 2048]
     patience: int = 50  # epochs without objective improvement > tol (while feasible) → converged
     tol: float = 1e-3  # objective improvement that counts (the objective lies in [0, 2])
+    # s of wall time between checkpoints (fit_lyapunov's ``checkpoint`` file); None: none
+    checkpoint_every: float | None = None
 
     def validate(self) -> None:
         self.require(self.epochs >= 0, f"epochs must be >= 0, got {self.epochs}")
@@ -86,6 +88,8 @@ class OptimiserSettings(Settings):
         self.require(ok, f"batch_size must be >= 1: {self.batch_size}")
         self.require(self.patience >= 1, "patience must be >= 1")
         self.require(self.tol >= 0, "tol must be >= 0")
+        ok = self.checkpoint_every is None or 0 < self.checkpoint_every < math.inf
+        self.require(ok, f"checkpoint_every must be > 0 s or None, got {self.checkpoint_every}")
 
 
 @dataclass(frozen=True)

@@ -17,8 +17,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from lyapunov_policy.errors import ModelFileError, TrainingError
 from lyapunov_policy.learning.lyapunov.settings import default_hidden
+from lyapunov_policy.limits import MAX_MEMORY_BYTES, MAX_NETWORK_WIDTH
 
 FloatArray = NDArray[np.float64]
+
+#: Hidden layers of a Lyapunov network (Table A1 uses 3); deeper ones are refused up front.
+MAX_NETWORK_DEPTH = 32
 
 
 def checked_architecture(
@@ -36,7 +40,52 @@ def checked_architecture(
     widths = default_hidden(int(g.size)) if hidden is None else tuple(int(h) for h in hidden)
     if not widths or min(widths) < 1:
         raise TrainingError(f"LyapunovNet: bad hidden widths {widths}")
+    check_network_size(int(g.size), widths, TrainingError)
     return g, float(scale), widths
+
+
+def check_network_size(
+    dimension: int, hidden: Sequence[int], error: type[Exception] = ModelFileError
+) -> None:
+    """Raise ``error`` for widths above ``MAX_NETWORK_WIDTH``, more than
+    :data:`MAX_NETWORK_DEPTH` layers, or parameters beyond ``MAX_MEMORY_BYTES`` (float64), before
+    anything is allocated (a file declaring 200000 units would ask for hundreds of GB)."""
+    if len(hidden) > MAX_NETWORK_DEPTH:
+        raise error(
+            f"hidden widths {_brief(hidden)}: {len(hidden)} layers, the limit is "
+            f"{MAX_NETWORK_DEPTH}"
+        )
+    if max(hidden, default=0) > MAX_NETWORK_WIDTH:
+        raise error(
+            f"hidden widths {_brief(hidden)}: {max(hidden)} units in a layer, the limit is "
+            f"{MAX_NETWORK_WIDTH} (lyapunov_policy.limits.MAX_NETWORK_WIDTH)"
+        )
+    n = sum(int(np.prod(s)) for s in parameter_shapes(dimension, hidden).values())
+    if 8 * n > MAX_MEMORY_BYTES:
+        raise error(
+            f"hidden widths {_brief(hidden)}: {n} parameters ({8 * n / 1e9:.3g} GB), the limit "
+            f"is {MAX_MEMORY_BYTES / 1e9:.3g} GB"
+        )
+
+
+def read_hidden(value: Any, dimension: int) -> tuple[int, ...]:
+    """A model file's ``hidden`` config: 1 to :data:`MAX_NETWORK_DEPTH` integers in [1,
+    ``MAX_NETWORK_WIDTH``] within the memory limit, or :class:`ModelFileError`."""
+    ints = isinstance(value, list) and all(
+        isinstance(h, int) and not isinstance(h, bool) for h in value
+    )
+    if not ints or not value or min(value) < 1:
+        raise ModelFileError(
+            f"config field 'hidden' must be a list of positive integers, got {_brief(value)}"
+        )
+    widths = tuple(value)
+    check_network_size(dimension, widths, ModelFileError)
+    return widths
+
+
+def _brief(value: Any) -> str:
+    text = repr(list(value) if isinstance(value, tuple) else value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def parameter_shapes(dimension: int, hidden: Sequence[int]) -> dict[str, tuple[int, ...]]:

@@ -8,7 +8,16 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lyapunov_policy.errors import ModelFileError
-from lyapunov_policy.policy import FloatArray, Policy, SpeedProfile
+from lyapunov_policy.limits import MAX_SEDS_COMPONENTS
+from lyapunov_policy.numerics import unit_rows
+from lyapunov_policy.policy import (
+    FloatArray,
+    Policy,
+    SpeedProfile,
+    config_array,
+    config_goal,
+    config_number,
+)
 
 STATE_VERSION = 1  # layout of the arrays / config in a saved SEDS policy
 
@@ -53,6 +62,9 @@ class SEDSPolicy(Policy):
         arrays = (self.goal, self.priors, self.means, self.covariances, self._A)
         if not all(np.all(np.isfinite(a)) for a in arrays):
             raise ValueError("SEDSPolicy: the parameters contain NaN or infinite values")
+        asym = np.abs(self.covariances - np.swapaxes(self.covariances, 1, 2))
+        if np.any(asym > 1e-9 * np.max(np.abs(self.covariances), axis=(1, 2), keepdims=True)):
+            raise ValueError("SEDSPolicy: a covariance is not symmetric")
         worst = float(np.max(stability_eigenvalues(self._A)))
         if worst >= 0:
             raise ValueError(
@@ -92,10 +104,7 @@ class SEDSPolicy(Policy):
         return np.einsum("bk,bki->bi", h, Ae)
 
     def batch_velocity(self, x: FloatArray) -> FloatArray:
-        f = self._dynamics(x)
-        n = np.linalg.norm(f, axis=1, keepdims=True)
-        direction = np.divide(f, n, out=np.zeros_like(f), where=n > 0)
-        return self.speed.apply(direction, x, self.goal)
+        return self.speed.apply(unit_rows(self._dynamics(x)), x, self.goal)
 
     def batch_value(self, x: FloatArray) -> FloatArray:
         return np.sum((x - self.goal) ** 2, axis=1)
@@ -123,26 +132,35 @@ class SEDSPolicy(Policy):
 
     @classmethod
     def from_state(cls, tensors: dict[str, FloatArray], config: dict[str, Any]) -> Policy:
+        """The policy of a model file's arrays and config: shapes against the config's
+        component count, finiteness, priors, symmetric positive-definite covariances and
+        negative-definite A_k + A_kᵀ (:class:`ModelFileError` naming the field)."""
         version = config.get("state_version")
         if version != STATE_VERSION:
             raise ModelFileError(
                 f"SEDS model state version {version!r} is not supported (expected {STATE_VERSION})"
             )
-        policy = cls(
-            tensors["goal"],
-            tensors["priors"],
-            tensors["means"],
-            tensors["covariances"],
-            tensors["A"],
-            SpeedProfile.from_config(config["speed"]),
-            config.get("settings", {}),
-        )
-        if policy.n_components != int(config["components"]):
-            raise ModelFileError(
-                f"SEDS model: config says {config['components']} components, arrays hold "
-                f"{policy.n_components}"
+        k = config_number(config, "components", "", 1, maximum=MAX_SEDS_COMPONENTS, integer=True)
+        goal = config_goal(tensors)
+        d = goal.size
+        why = f"{k} components in {d}D"
+        arrays = {
+            name: config_array(tensors, name, shape, why)
+            for name, shape in (
+                ("priors", (k,)),
+                ("means", (k, d)),
+                ("covariances", (k, d, d)),
+                ("A", (k, d, d)),
             )
-        return policy
+        }
+        speed = SpeedProfile.from_config(config.get("speed"), d)
+        settings = config.get("settings", {})
+        if not isinstance(settings, dict):
+            raise ModelFileError("config field 'settings' must be a table")
+        try:
+            return cls(goal, **arrays, speed=speed, settings=settings)
+        except ValueError as exc:
+            raise ModelFileError(f"the SEDS model is invalid: {exc}") from None
 
 
 def stability_eigenvalues(A: ArrayLike) -> FloatArray:

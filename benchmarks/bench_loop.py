@@ -37,17 +37,41 @@ class _NoOp:
         return self.model.payload_position(q), np.zeros_like(q), 0.0
 
 
+def _nominal(scene, args):
+    """The policy the loop drives: a saved model, a random-weight 3D Lyapunov network (the
+    shelf's widths: the same cost per cycle as a trained one), or the straight-line attractor."""
+    if args.model:
+        from lyapunov_policy import load_policy
+
+        return load_policy(args.model)
+    speed = SpeedProfile.for_scene(scene.velocity_limit, scene.scale)
+    if args.attractor:
+        return AttractorPolicy(scene.goal, speed)
+    import torch
+
+    from lyapunov_policy.learning.lyapunov import LyapunovNet, LyapunovPolicy, default_hidden
+
+    torch.manual_seed(0)
+    net = LyapunovNet(scene.goal, scene.scale, hidden=default_hidden(3))
+    return LyapunovPolicy(net, speed)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument(
+        "--model", default=None, help="task-space shelf policy (.lp); default: a random 3D network"
+    )
+    ap.add_argument("--attractor", action="store_true", help="the straight-line policy instead")
+    ap.add_argument("--plain", action="store_true", help="the plain (uncompiled) control law")
     args = ap.parse_args()
     scene = load_scene("shelf")
     arm = meca500()
-    nominal = AttractorPolicy(scene.goal, SpeedProfile.for_scene(scene.velocity_limit, scene.scale))
-    policy = avoid(nominal, scene)
+    policy = avoid(_nominal(scene, args), scene)
     q0 = solve_ik(arm, np.array([[0.2, 0.05, 0.25]]), settings=IKSettings(free_yaw=False)).q[0]
     sup = SupervisorSettings(missed_deadline_budget=10**9)
-    print(f"{platform.processor() or platform.machine()}, {time.strftime('%Y-%m-%d')}")
+    print(f"{platform.processor() or platform.machine()}, {time.strftime('%Y-%m-%d')}, "
+          f"{'plain' if args.plain else 'compiled'} law")  # fmt: skip
     print(f"{'law':>5} {'rate Hz':>8} {'achieved':>9} {'cycles':>7} {'missed':>7} "
           f"{'p50 µs':>8} {'p99 µs':>8} {'max µs':>8}")  # fmt: skip
     real = loop_module.Controller
@@ -57,6 +81,7 @@ def main() -> None:
             res = run_policy(
                 policy, scene, arm, rate_hz=rate, duration_s=args.seconds, dry_run=True,
                 start=q0, supervisor=sup, stop_at_goal=False, realtime=True,
+                compiled=not args.plain,
             )  # fmt: skip
             j = res.jitter()
             print(

@@ -65,3 +65,31 @@ def test_a_rate_the_machine_cannot_hold_stops_the_run(shelf, arm, policy):
 def test_bad_rates_raise(shelf, arm, policy, rate):
     with pytest.raises(SettingsError, match="rate_hz"):
         run_policy(policy, shelf, arm, rate_hz=rate, dry_run=True)
+
+
+def test_compiled_control_law_equals_the_plain_one() -> None:
+    """The loop runs its law through deploy.fast_arm where Numba is; same commands to 1e-9."""
+    import pytest
+
+    from lyapunov_policy.arm.meca500 import meca500
+    from lyapunov_policy.avoidance.modulation import avoid
+    from lyapunov_policy.control.loop import Controller, LoopSettings
+    from lyapunov_policy.deploy.fast_jit import HAVE_NUMBA
+    from lyapunov_policy.scene.scene import load_scene
+    from tests.control.conftest import start_joints
+    from tests.deploy.test_fast import network_policy
+
+    if not HAVE_NUMBA:
+        pytest.skip("numba is not installed: the loop runs the plain law only")
+    scene, arm = load_scene("shelf"), meca500()
+    policy = avoid(network_policy(scene), scene)
+    plain = Controller(policy, scene, arm, 0.01, LoopSettings(compiled=False))
+    fast = Controller(policy, scene, arm, 0.01, LoopSettings())
+    assert plain.cycle is None and fast.cycle is not None
+    q = start_joints(arm, (0.25, 0.05, 0.25))
+    for _ in range(60):
+        p0, dq0, v0 = plain(q)
+        p1, dq1, v1 = fast(q)
+        assert np.abs(p1 - p0).max() < 1e-12 and abs(v1 - v0) < 1e-9 * max(1.0, abs(v0))
+        assert np.abs(dq1 - dq0).max() * 0.01 < 1e-9  # rad per cycle
+        q = q + dq0 * 0.01

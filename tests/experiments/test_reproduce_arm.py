@@ -65,7 +65,10 @@ def test_tiny_reproduce_arm(tmp_path) -> None:
         assert (out / name).stat().st_size > 1000
     report = (out / "report.md").read_text()
     assert "## Simulation" in report and "random, avoidance, pushed" in report
-    assert m["rendering"] in ("frame.png, animation.gif",) or "rendering" in m["rendering"]
+    assert (
+        m["rendering"] in ("frame.png, animation.gif, animation.mp4",)
+        or "rendering" in m["rendering"]
+    )
     assert res.metrics["wall_times_s"]["total_s"] > 0
     # A second run reuses the demonstrations and both models (simulation settings may differ).
     quick = tiny | {"random_starts": 2, "perturb_runs": 1, "animation": False}

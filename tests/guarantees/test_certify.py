@@ -488,3 +488,14 @@ def test_bad_input_raises(scene):
         certify(pol, scene, bound="crown")
     with pytest.raises(SettingsError, match="unknown setting"):
         certify(pol, scene, resolution=3)
+
+
+def test_cell_batches_do_not_change_the_certificate(scene):
+    """The cell bounds run in batches of ``cell_batch`` (bounded memory): any batch size gives
+    the same leaves, statuses and V bounds."""
+    pol = random_policy(scene, (16, 16), gain=0.05)
+    whole = certify(pol, scene, depth=3, cell_size=0.125)
+    small = certify(pol, scene, depth=3, cell_size=0.125, cell_batch=7)
+    for name in ("lower", "upper", "status", "value_lower", "value_upper"):
+        np.testing.assert_array_equal(getattr(small, name), getattr(whole, name))
+    assert small.rho == whole.rho

@@ -136,3 +136,16 @@ def test_planar_kernel_rejects_bad_input() -> None:
         pc(np.zeros((4, 3)))
     sd, n = pc(np.array([0.1, 0.1]))  # one position (d,) is a batch of one
     assert sd.shape == (1, 3) and n.shape == (1, 3, 2)
+
+
+def test_large_batches_run_in_passes_with_the_same_result(monkeypatch) -> None:
+    """TranslationalClearance splits a large batch into passes (bounded memory); the rows are
+    independent, so the result is the same as one pass."""
+    shelf = load_scene("shelf")
+    kernel = shelf.clearance
+    assert kernel is not None
+    x = np.random.default_rng(5).uniform(shelf.lower, shelf.upper, (700, 3))
+    one_pass = kernel(x)
+    monkeypatch.setattr(TranslationalClearance, "ROWS_PER_PASS", 64)
+    passes = kernel(x)
+    assert np.array_equal(passes[0], one_pass[0]) and np.array_equal(passes[1], one_pass[1])

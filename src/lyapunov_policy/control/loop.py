@@ -13,6 +13,7 @@ moving: on any way out the loop commands zero velocity and stops it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -55,6 +56,7 @@ class LoopSettings(Settings):
     # stopped)
     realtime: bool | None = None  # sleep to wall-clock deadlines; None: unless simulated
     stop_at_goal: bool = True  # end the run once the payload is within the tolerance
+    compiled: bool = True  # run the control law compiled (deploy.fast_arm) where Numba is
 
     def validate(self) -> None:
         self.positive("tolerance", allow_none=True)
@@ -80,25 +82,78 @@ class Controller:
     ) -> None:
         self.policy, self.model, self.dt = policy, model, dt
         self.margin = s.joint_margin
+        # IK (and its joint clamping) works inside the margin, so a joint pushed toward a limit
+        # is locked there and the other joints take over, instead of the step being cut
+        model = _inset(model, s.joint_margin)
         self.ik = IKSettings(damping=s.ik_damping, iterations=s.ik_iterations, tolerance=1e-9)
         self.guard = (
             LinkGuard(model, scene, s.guard_distance, s.guard_activation, s.guard_gain)
             if s.link_guard
             else None
         )
+        self.ik_model = model
+        self.cycle = _fast_cycle(policy, scene, model, dt, s) if s.compiled else None
 
     def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray, float]:
         """(payload position (3,) m, joint velocities (n,) rad/s, V) at measured q (n,)."""
         m, dt = self.model, self.dt
+        if self.cycle is not None:  # the same law, compiled (deploy.fast_arm, to ~1e-12 rad)
+            pc = self.cycle.payload_position(q)  # (3,) m
+            q_next = self.cycle(pc, q)[None]  # (1, n)
+            q_next = _limit_speed(m, q[None], q_next, dt, self.margin)
+            value = float(self.policy.batch_value(pc[None])[0])
+            return pc, (q_next[0] - q) / dt, value
         qb = q[None]  # (1, n)
         p = m.payload_position(qb)  # (1, 3)
         v, value = self.policy.velocity_and_value(p)  # (1, 3) m/s, (1,)
-        q_new = solve_ik(m, p + v * dt, q0=qb, settings=self.ik).q  # (1, n)
+        q_new = solve_ik(self.ik_model, p + v * dt, q0=qb, settings=self.ik).q  # (1, n)
         q_new = _limit_speed(m, qb, q_new, dt, self.margin)
         if self.guard is not None:
             step, _ = self.guard(qb, q_new - qb)
             q_new = _limit_speed(m, qb, qb + step, dt, self.margin)
         return p[0], (q_new[0] - q) / dt, float(value[0])
+
+
+def _inset(model: RobotModel, margin: float) -> RobotModel:
+    """``model`` with every joint's limits moved ``margin`` rad inward (same geometry)."""
+    if margin <= 0:
+        return model
+    joints = [
+        dataclasses.replace(j, lower=j.lower + margin, upper=j.upper - margin) for j in model.joints
+    ]
+    return RobotModel(
+        model.name,
+        joints,
+        list(model.links),
+        model.payload,
+        T_world_base=model.T_world_base,
+        link_names=list(model.link_names),
+        payload_rotation=model.payload_rotation,
+        rest=np.clip(model.rest, model.lower + margin, model.upper - margin),
+        free_yaw=model.free_yaw,
+    )
+
+
+def _fast_cycle(policy: Policy, scene: Scene, model: RobotModel, dt: float, s: LoopSettings) -> Any:
+    """The compiled twin of :class:`Controller`'s law (:class:`ArmControlCycle`), or None when
+    the policy has no compiled step (not a Lyapunov or modulated policy) or Numba is missing."""
+    from lyapunov_policy.arm.tracker import TrackSettings
+    from lyapunov_policy.deploy.fast_arm import ArmControlCycle
+
+    track = TrackSettings(
+        dt=dt,
+        ik_iterations=s.ik_iterations,
+        ik_damping=s.ik_damping,
+        link_guard=s.link_guard,
+        guard_distance=s.guard_distance,
+        guard_activation=s.guard_activation,
+        guard_gain=s.guard_gain,
+    )
+    try:
+        cycle = ArmControlCycle(model, scene, policy, track)
+    except TypeError:  # a policy kind without a compiled step
+        return None
+    return cycle if cycle.compiled else None
 
 
 def _limit_speed(

@@ -77,6 +77,7 @@ class CertifySettings(Settings):
     boundary_depth: int = 2  # further splits of cells that meet an obstacle's boundary
     reach_depth: int | None = None  # certified cells that may step out of F: split to it
     max_cells: int = 2_000_000  # budget of cells evaluated in all (the refinement stops there)
+    cell_batch: int = 4096  # cells whose bounds are computed at once (bounds the memory)
     time_budget: float | None = None  # s; no further split once spent (checked per level)
     dt: float | None = None  # s, the Euler step of the decrease; None: scene.evaluation.dt
     epsilon: float | None = None  # required relative decrease per step; None: the model's ε
@@ -97,6 +98,7 @@ class CertifySettings(Settings):
             f"reach_depth must be >= 0 or None, got {self.reach_depth}",
         )
         self.require(self.max_cells >= 1, f"max_cells must be >= 1, got {self.max_cells}")
+        self.require(self.cell_batch >= 1, f"cell_batch must be >= 1, got {self.cell_batch}")
         self.require(
             self.epsilon is None or 0 <= self.epsilon < 1,
             f"epsilon must be in [0, 1) or None, got {self.epsilon}",
@@ -307,15 +309,17 @@ def _decide(run: _Run, cells: _Cells, level: int) -> _Decided:
     v_lo, v_hi = np.full(n, np.nan), np.full(n, np.nan)
     reach_lo, reach_hi = x_lo.copy(), x_hi.copy()
     ev = np.flatnonzero(free & ~in_goal)  # the cells whose conditions are decided here
-    if len(ev):
+    # The bounds work in batches of cell_batch cells: memory stays bounded at any depth.
+    for i in range(0, len(ev), s.cell_batch):
+        e = ev[i : i + s.cell_batch]
         cb = _cell_bounds(
-            s.bound, run.ivl, run.nominal, x_lo[ev], x_hi[ev], run.dt, run.eps, s.pieces
+            s.bound, run.ivl, run.nominal, x_lo[e], x_hi[e], run.dt, run.eps, s.pieces
         )
-        v_lo[ev] = np.maximum(cb.v_lo, cells.inherit_v[ev, 0])
-        v_hi[ev] = np.minimum(cb.v_hi, cells.inherit_v[ev, 1])
-        reach_lo[ev] += cb.step_lo
-        reach_hi[ev] += cb.step_hi
-        status[ev[(cb.v_lo > 0) & (cb.decrease < 0)]] = CERTIFIED
+        v_lo[e] = np.maximum(cb.v_lo, cells.inherit_v[e, 0])
+        v_hi[e] = np.minimum(cb.v_hi, cells.inherit_v[e, 1])
+        reach_lo[e] += cb.step_lo
+        reach_hi[e] += cb.step_hi
+        status[e[(cb.v_lo > 0) & (cb.decrease < 0)]] = CERTIFIED
     status[cells.inherit] = CERTIFIED
     open_ = np.flatnonzero(status == UNDECIDED)
     check = open_[np.linalg.norm(centre[open_] - scene.goal, axis=1) > run.goal_radius]

@@ -142,10 +142,22 @@ class TranslationalClearance:
         self._tri_n_t = tn.reshape(-1, 3).T.copy()
         self._t_max = t_max
 
+    #: Positions per pass: the work arrays are (rows, obstacles, features), so a large batch is
+    #: split to keep memory bounded (the rows are independent: same result).
+    ROWS_PER_PASS = 2048
+
     def __call__(self, positions: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Signed distances (B, n_obstacles) in m and unit normals (B, n_obstacles, d) pointing
         from each obstacle to the robot."""
         x = _positions(positions, self.dimension)
+        rows = self.ROWS_PER_PASS
+        if len(x) <= rows:
+            return self._pass(x)
+        parts = [self._pass(x[i : i + rows]) for i in range(0, len(x), rows)]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+    def _pass(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`__call__` on one pass of rows x (B, d)."""
         b, j, d = len(x), self._n_obs, self.dimension
         rows = np.arange(b)[:, None]
         cols = np.arange(j)[None, :]

@@ -156,6 +156,12 @@ def _cmd_plot_mse(args: argparse.Namespace) -> int:
 
 
 def register(sub: Subparsers) -> None:
+    _register_evaluate(sub)
+    _register_reproduce(sub)
+    _register_plot_mse(sub)
+
+
+def _register_evaluate(sub: Subparsers) -> None:
     p = sub.add_parser(
         "evaluate",
         help="evaluate a policy: convergence, collisions, Lyapunov conditions, prediction error",
@@ -174,6 +180,8 @@ def register(sub: Subparsers) -> None:
     add_avoidance_arguments(p, "with --avoid")
     p.set_defaults(func=_cmd_evaluate)
 
+
+def _register_reproduce(sub: Subparsers) -> None:
     r = sub.add_parser(
         "reproduce",
         help="the whole experiment: demonstrations, both methods, metrics, figures, report",
@@ -237,9 +245,11 @@ def register(sub: Subparsers) -> None:
     add_avoidance_arguments(r, "the +avoid variants")
     r.set_defaults(func=_cmd_reproduce)
 
+
+def _register_plot_mse(sub: Subparsers) -> None:
     b = sub.add_parser(
         "plot-mse", help="box plot of the unit-vector MSE across reproduce output directories"
     )
     b.add_argument("outdirs", nargs="+", help="reproduce output directories (or unit_mse.npz)")
-    b.add_argument("-o", "--output", required=True, help="PNG to write")
+    b.add_argument("-o", "--output", required=True, help="figure to write (.pdf, .svg, .png)")
     b.set_defaults(func=_cmd_plot_mse)

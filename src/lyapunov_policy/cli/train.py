@@ -29,10 +29,59 @@ def checkpoint_path(output: str) -> Path:
     return p.with_name(f"{p.stem if p.suffix == '.lp' else p.name}.checkpoint.lp")
 
 
-def _cmd_train(args: argparse.Namespace) -> int:
-    from lyapunov_policy.demos.dataset import load_demonstrations
+def _train_seds(args: argparse.Namespace, demos: Any) -> Any:
+    """SEDS from the parsed arguments (the Lyapunov-only options are refused)."""
     from lyapunov_policy.errors import TrainingError
     from lyapunov_policy.learning.train import train
+
+    given = [
+        name
+        for name, value in (
+            ("--device", args.device),
+            ("--epochs", args.epochs),
+            ("--time-budget", args.time_budget),
+            ("--resume", args.resume),
+            ("--threads", args.threads),
+            ("--checkpoint-every", args.checkpoint_every),
+        )
+        if value is not None
+    ]
+    if given:
+        raise TrainingError(f"{', '.join(given)} apply to --method lyapunov only")
+    return train(
+        demos,
+        method="seds",
+        components=args.components,
+        seed=args.seed,
+        progress=not args.quiet,
+    )
+
+
+def _train_lyapunov(
+    args: argparse.Namespace, demos: Any, checkpoint: Any, every: float | None
+) -> Any:
+    """The Lyapunov learner from the parsed arguments, checkpointing every ``every`` s."""
+    from lyapunov_policy.errors import TrainingError
+    from lyapunov_policy.learning.train import train
+
+    if args.components is not None:
+        raise TrainingError("--components applies to --method seds only")
+    kwargs: dict[str, Any] = {
+        "device": args.device or "cpu",
+        "seed": args.seed,
+        "progress": not args.quiet,
+        "resume_from": args.resume,
+        "epochs": args.epochs,
+        "time_budget": args.time_budget,
+        "threads": args.threads,
+    }
+    if every:
+        kwargs.update(checkpoint=checkpoint, checkpoint_every=every)
+    return train(demos, method="lyapunov", **kwargs)
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from lyapunov_policy.demos.dataset import load_demonstrations
 
     checkpoint = checkpoint_path(args.output) if args.output else None
     every = CHECKPOINT_EVERY if args.checkpoint_every is None else args.checkpoint_every
@@ -43,43 +92,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
         force=args.force,
     )
     demos = load_demonstrations(args.demos)
-    if args.method == "seds":
-        given = [
-            name
-            for name, value in (
-                ("--device", args.device),
-                ("--epochs", args.epochs),
-                ("--time-budget", args.time_budget),
-                ("--resume", args.resume),
-                ("--threads", args.threads),
-                ("--checkpoint-every", args.checkpoint_every),
-            )
-            if value is not None
-        ]
-        if given:
-            raise TrainingError(f"{', '.join(given)} apply to --method lyapunov only")
-        result = train(
-            demos,
-            method="seds",
-            components=args.components,
-            seed=args.seed,
-            progress=not args.quiet,
-        )
-    else:
-        if args.components is not None:
-            raise TrainingError("--components applies to --method seds only")
-        kwargs: dict[str, Any] = {
-            "device": args.device or "cpu",
-            "seed": args.seed,
-            "progress": not args.quiet,
-            "resume_from": args.resume,
-            "epochs": args.epochs,
-            "time_budget": args.time_budget,
-            "threads": args.threads,
-        }
-        if every:
-            kwargs.update(checkpoint=checkpoint, checkpoint_every=every)
-        result = train(demos, method="lyapunov", **kwargs)
+    result = (
+        _train_seds(args, demos)
+        if args.method == "seds"
+        else _train_lyapunov(args, demos, checkpoint, every)
+    )
     path = result.policy.save(args.output)
     if args.method == "lyapunov" and every and checkpoint is not None:
         with contextlib.suppress(FileNotFoundError):

@@ -178,6 +178,8 @@ def _bound(u: Any, e: Any, fn: Any, on: Any, kappa: float, dt: float, bb: Any, o
         u[i] *= scale
 
 
+# One compiled kernel of ~130 lines on purpose: it is the hot path of a control cycle, and
+# every extra compiled call costs about 1 µs of the 20 µs budget (docs/ARCHITECTURE.md).
 @jit()
 def modulate_one(
     x: Any,

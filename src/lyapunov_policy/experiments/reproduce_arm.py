@@ -106,14 +106,7 @@ def reproduce_arm(
     from lyapunov_policy.arm.trajopt import reachable_starts
 
     t_all = time.perf_counter()
-    s = build_settings(ArmReproduceSettings, settings, **overrides)
-    lyapunov = {**ARM_LYAPUNOV_DEFAULTS, **s.lyapunov}
-    check_methods({**LYAPUNOV_DEFAULTS, **lyapunov}, s.seds)
-    ev_settings = EvaluateSettings(**{"seed": s.seed, **_evaluation_defaults(s), **s.evaluation})
-    sc = load_scene(scene) if isinstance(scene, str) else scene
-    if sc.dimension != 3:
-        raise SceneError(f"reproduce_arm needs a 3D arm scene; {sc.name!r} is {sc.dimension}D")
-    rb = meca500() if robot is None else robot
+    s, lyapunov, ev_settings, sc, rb = _setup(scene, robot, settings, overrides)
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     times: dict[str, float] = {}
@@ -173,6 +166,23 @@ def reproduce_arm(
         "settings": _settings_record(s, lyapunov, ev_settings, modulation),
     }
     return write_results(out, sc, metrics, evaluations, files, render_arm_report, progress)
+
+
+def _setup(
+    scene: Scene | str,
+    robot: RobotModel | None,
+    settings: ArmReproduceSettings | None,
+    overrides: dict[str, Any],
+) -> tuple[ArmReproduceSettings, dict[str, Any], EvaluateSettings, Scene, RobotModel]:
+    """The checked settings (all before any work), the scene and the robot of a run."""
+    s = build_settings(ArmReproduceSettings, settings, **overrides)
+    lyapunov = {**ARM_LYAPUNOV_DEFAULTS, **s.lyapunov}
+    check_methods({**LYAPUNOV_DEFAULTS, **lyapunov}, s.seds)
+    ev_settings = EvaluateSettings(**{"seed": s.seed, **_evaluation_defaults(s), **s.evaluation})
+    sc = load_scene(scene) if isinstance(scene, str) else scene
+    if sc.dimension != 3:
+        raise SceneError(f"reproduce_arm needs a 3D arm scene; {sc.name!r} is {sc.dimension}D")
+    return s, lyapunov, ev_settings, sc, meca500() if robot is None else robot
 
 
 def _evaluation_defaults(s: ArmReproduceSettings) -> dict[str, Any]:

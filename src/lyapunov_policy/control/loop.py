@@ -101,7 +101,9 @@ class Controller:
             pc = self.cycle.payload_position(q)  # (3,) m
             q_next = self.cycle(pc, q)[None]  # (1, n)
             q_next = _limit_speed(m, q[None], q_next, dt, self.margin)
-            value = float(self.policy.batch_value(pc[None])[0])
+            value = self.cycle.step.value  # V from the same network pass
+            if value is None:
+                value = float(self.policy.batch_value(pc[None])[0])
             return pc, (q_next[0] - q) / dt, value
         qb = q[None]  # (1, n)
         p = m.payload_position(qb)  # (1, 3)

@@ -33,7 +33,7 @@ from lyapunov_policy.deploy.fast_modulation import (
     nominal_speed,
 )
 from lyapunov_policy.deploy.fast_network import network_batch, network_single, pack_network
-from lyapunov_policy.learning.lyapunov.kernel import NumpyLyapunov, _default_workers, _thread_pool
+from lyapunov_policy.learning.lyapunov.kernel import NumpyLyapunov, default_workers, thread_pool
 from lyapunov_policy.learning.lyapunov.policy import LyapunovPolicy
 from lyapunov_policy.policy import Policy
 from lyapunov_policy.scene.clearance import PlanarClearance, TranslationalClearance
@@ -111,6 +111,7 @@ class ControlStep:
         d = policy.dimension
         self.dimension = d
         self.out = np.zeros(d)
+        self.value: float | None = None  # V of the last compiled call (None: not computed)
         self._x = np.zeros(d)
         inner = policy.policy if isinstance(policy, ModulatedPolicy) else policy
         self._inner = inner
@@ -174,12 +175,13 @@ class ControlStep:
         xa = self._x
         xa[:] = x
         out = self.out
+        self.value = None
         if not self.compiled:
             out[:] = self.policy.batch_velocity(xa[None])[0]
             return out
         net = self._net
         if net is not None:
-            net.single(xa)
+            self.value = net.single(xa)  # the gradient pass yields V for free
             nominal_speed(
                 xa, net.goal, net.grad, self._max_speed, self._taper, self._vlim_nominal, out
             )
@@ -251,7 +253,7 @@ class FastLyapunov:
         values = np.empty(n, dtype=self.dtype)
         grads = np.empty((n, self.dimension), dtype=self.dtype)
         if workers is None:
-            workers = _default_workers() if n >= 4 * self.chunk else 1
+            workers = default_workers() if n >= 4 * self.chunk else 1
         workers = max(1, min(int(workers), n // self.chunk))
         if workers == 1:
             self._run(xx, 0, n, values, grads)
@@ -261,7 +263,7 @@ class FastLyapunov:
         bounds = np.linspace(0, n, workers + 1).astype(int)
         with threadpool_limits(1, user_api="blas"):
             jobs = [
-                _thread_pool(workers).submit(self._run, xx, lo, hi, values, grads)
+                thread_pool(workers).submit(self._run, xx, lo, hi, values, grads)
                 for lo, hi in itertools.pairwise(bounds)
             ]
             for job in jobs:

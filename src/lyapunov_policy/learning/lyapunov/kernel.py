@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -20,6 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from lyapunov_policy.learning.lyapunov.weights import FloatArray
+from lyapunov_policy.parallel import available_cpus
 
 if TYPE_CHECKING:
     from lyapunov_policy.learning.lyapunov.network import LyapunovNet
@@ -219,7 +219,7 @@ class NumpyLyapunov:
         values = np.empty(n, dtype=lay.dtype)
         grads = np.empty((n, self.dimension), dtype=lay.dtype) if gradient else None
         if workers is None:
-            workers = _default_workers() if n >= 8 * self.chunk else 1
+            workers = default_workers() if n >= 8 * self.chunk else 1
         workers = max(1, min(int(workers), n // self.chunk))
         if workers == 1:
             self._run(xx, 0, n, values, grads, lay)
@@ -229,7 +229,7 @@ class NumpyLyapunov:
         bounds = np.linspace(0, n, workers + 1).astype(int)
         with threadpool_limits(1, user_api="blas"):
             jobs = [
-                _thread_pool(workers).submit(self._run, xx, lo, hi, values, grads, lay)
+                thread_pool(workers).submit(self._run, xx, lo, hi, values, grads, lay)
                 for lo, hi in itertools.pairwise(bounds)
             ]
             for job in jobs:
@@ -268,16 +268,13 @@ class NumpyLyapunov:
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 
 
-def _thread_pool(workers: int) -> ThreadPoolExecutor:
+def thread_pool(workers: int) -> ThreadPoolExecutor:
     pool = _POOLS.get(workers)
     if pool is None:
         pool = _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="lyapunov")
     return pool
 
 
-def _default_workers() -> int:
-    try:
-        n = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        n = os.cpu_count() or 1
-    return max(1, min(4, n))
+def default_workers() -> int:
+    """Threads that share a large batch: up to 4 of the CPUs this process may use."""
+    return max(1, min(4, available_cpus()))

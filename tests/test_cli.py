@@ -95,6 +95,17 @@ def test_cli_scene_prints_the_summary(capsys) -> None:
     assert f"{len(scene.valid_starts())} valid start cells" in text
 
 
+def test_cli_scene_names_curved_shapes(capsys) -> None:
+    scene = Path(__file__).parent.parent / "examples" / "scenes" / "round_ellipse.toml"
+    assert main(["scene", str(scene), "--json"]) == 0
+    out = capsys.readouterr().out
+    shapes = json.loads(out[out.index("{") :])["shapes"]
+    assert shapes["disc"] == "circle, radius 0.15 m"
+    assert shapes["pill"] == "capsule, radius 0.05 m"
+    assert shapes["egg"] == "ellipse, semi-axes [0.16, 0.06] m"
+    assert shapes["robot"] == "4 vertices"
+
+
 # -- collect, plot-demos ---------------------------------------------------------------------------
 
 

@@ -23,6 +23,8 @@ from lyapunov_policy.policy import Policy, SpeedProfile, load_policy
 from lyapunov_policy.scene.geometry import (
     Contact,
     ConvexHull,
+    EllipseHull,
+    RoundedHull,
     TranslationalClearance,
     signed_distance,
 )
@@ -53,6 +55,8 @@ __all__ = [  # noqa: RUF022 - grouped: eager names, then lazy ones
     "Contact",
     "ConvexHull",
     "DatasetError",
+    "EllipseHull",
+    "RoundedHull",
     "Demonstrations",
     "GeometryError",
     "LyapunovPolicyError",

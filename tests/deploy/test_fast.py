@@ -163,3 +163,37 @@ def test_arm_cycle_matches_tracker_step() -> None:
         assert np.abs(q_fast - q_ref).max() <= 1e-9
         q = q_ref
         p = robot.payload_position(q)
+
+
+def test_step_and_bundle_refuse_moving_obstacles(tmp_path) -> None:
+    from lyapunov_policy.deploy.bundle import write_bundle
+    from lyapunov_policy.errors import ExportError
+
+    scene = load_scene("hallway_moving")
+    moving = avoid(network_policy(scene), scene)
+    with pytest.raises(ExportError, match=r"ControlStep.*obstacles box move"):
+        ControlStep(moving)
+    with pytest.raises(ExportError, match=r"runtime bundle.*obstacles box move"):
+        write_bundle(moving, tmp_path / "b.safetensors")
+    assert not (tmp_path / "b.safetensors").exists()
+
+
+def test_step_with_a_learned_speed_runs_the_library_path() -> None:
+    import dataclasses
+
+    from lyapunov_policy.policy.speed import LearnedSpeed
+
+    scene = eight_obstacles()
+    base = network_policy(scene)
+    rng = np.random.default_rng(0)
+    learned = LearnedSpeed(
+        [(rng.normal(size=(4, 2)), rng.normal(size=4)), (rng.normal(size=(1, 4)), [0.0])],
+        scale=scene.scale,
+        floor=0.1,
+    )
+    policy = LyapunovPolicy(base.net, dataclasses.replace(base.speed, learned=learned))
+    step = ControlStep(avoid(policy, scene))
+    assert not step.compiled
+    x = free_states(scene, 5)
+    for xi in x:
+        np.testing.assert_allclose(step(xi), avoid(policy, scene)(xi), atol=1e-12)

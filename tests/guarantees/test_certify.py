@@ -78,10 +78,11 @@ def planted(scene, ridges) -> LyapunovPolicy:
 # ---------------------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("linear", [False, True])
 @pytest.mark.parametrize("gain", [1.0, 3.0])
-def test_value_and_gradient_bounds_hold_at_dense_samples_inside_every_box(scene, gain):
+def test_value_and_gradient_bounds_hold_at_dense_samples_inside_every_box(scene, gain, linear):
     pol = random_policy(scene, (16, 16, 16), seed=1, gain=gain)
-    ivl = IntervalLyapunov(pol)
+    ivl = IntervalLyapunov(pol, linear=linear)
     rng = np.random.default_rng(0)
     lo = rng.uniform(-0.1, 1.0, (150, 2))
     hi = lo + rng.uniform(1e-4, 0.2, (150, 2))
@@ -146,8 +147,9 @@ def test_hessian_of_the_network_matches_finite_differences_and_is_tight_on_a_poi
     assert np.all(p_lo <= phi) and np.all(phi <= p_hi)
 
 
+@pytest.mark.parametrize("linear", [False, True])
 @pytest.mark.parametrize(("gain", "d"), [(1.0, 2), (3.0, 2), (2.0, 3)])
-def test_second_order_bounds_hold_at_dense_samples_inside_every_box(scene, gain, d):
+def test_second_order_bounds_hold_at_dense_samples_inside_every_box(scene, gain, d, linear):
     # V, ∇V and ∇²V (the tanh network and the norm term) at samples and corners of 120 boxes
     # of widths 1e-4 to 0.2 m lie inside the bounds of IntervalLyapunov.second_order.
     torch.manual_seed(4)
@@ -156,7 +158,7 @@ def test_second_order_bounds_hold_at_dense_samples_inside_every_box(scene, gain,
         for p in net.parameters():
             p.mul_(gain)
     pol = LyapunovPolicy(net, SpeedProfile(0.5, 0.05))
-    ivl = IntervalLyapunov(pol, chunk=50)  # several chunks
+    ivl = IntervalLyapunov(pol, chunk=50, linear=linear)  # several chunks
     rng = np.random.default_rng(d)
     lo = rng.uniform(-0.1, 1.0, (120, d))
     hi = lo + rng.uniform(1e-4, 0.2, (120, d))
@@ -178,12 +180,13 @@ def test_second_order_bounds_hold_at_dense_samples_inside_every_box(scene, gain,
     assert ratio < 0.2
 
 
-def test_taylor_cell_bounds_hold_at_samples(scene):
+@pytest.mark.parametrize("linear", [False, True])
+def test_taylor_cell_bounds_hold_at_samples(scene, linear):
     # The second-order V bounds and the decrease bound of a cell contain the point values.
     from lyapunov_policy.guarantees.bounds import _taylor_cells
 
     pol = random_policy(scene, (16, 16), seed=5, gain=2.0)
-    ivl = IntervalLyapunov(pol)
+    ivl = IntervalLyapunov(pol, linear=linear)
     rng = np.random.default_rng(2)
     lo = rng.uniform(0.0, 0.6, (200, 2))
     hi = lo + rng.uniform(1e-3, 0.05, (200, 2))
@@ -228,10 +231,13 @@ def test_quadratic_form_bounds_hold_for_random_matrices_and_steps():
         assert np.all(np.einsum("ni,nij,nj->n", step, hm, step) <= curv)
 
 
-@pytest.mark.parametrize("bound", ["taylor", "interval"])
-def test_decrease_certified_cells_really_decrease_at_samples(scene, bound):
+@pytest.mark.parametrize(
+    ("bound", "linear"),
+    [("taylor", "fallback"), ("taylor", "always"), ("taylor", "off"), ("interval", "fallback")],
+)
+def test_decrease_certified_cells_really_decrease_at_samples(scene, bound, linear):
     pol = random_policy(scene, (16, 16), seed=2, gain=2.0)
-    cert = certify(pol, scene, depth=3, cell_size=0.125, bound=bound)
+    cert = certify(pol, scene, depth=3, cell_size=0.125, bound=bound, linear=linear)
     cells = np.flatnonzero(cert.status == CERTIFIED)
     assert len(cells) > 50
     rng = np.random.default_rng(1)
@@ -274,11 +280,12 @@ def test_small_weights_give_nearly_the_norm_and_are_certified_nearly_everywhere(
     assert len(x) > 50 and np.all(ok.any(axis=1))
 
 
-def test_planted_negative_strip_is_refuted_and_never_certified(scene):
+@pytest.mark.parametrize("linear", ["off", "always"])
+def test_planted_negative_strip_is_refuted_and_never_certified(scene, linear):
     # V < 0 on the strip 0.3 < x < 0.5 (u_x in (−0.6, −0.4)) by construction.
     pol = planted(scene, [([1.0, 0.0], -0.6, -0.4, 2.0, 40.0)])
     assert pol.value(np.array([0.4, 0.2])) < 0
-    cert = certify(pol, scene, depth=3, cell_size=0.125)
+    cert = certify(pol, scene, depth=3, cell_size=0.125, linear=linear)
     counts = cert.counts()
     assert counts["refuted"] > 0 and counts["certified"] > 0
     in_strip = (cert.upper[:, 0] > 0.32) & (cert.lower[:, 0] < 0.48)
@@ -291,12 +298,13 @@ def test_planted_negative_strip_is_refuted_and_never_certified(scene):
     assert cert.certified_fraction < 0.9
 
 
-def test_planted_spurious_minimum_is_not_certified_around_it(scene):
+@pytest.mark.parametrize("linear", ["off", "always"])
+def test_planted_spurious_minimum_is_not_certified_around_it(scene, linear):
     # Two shallow crossing dips make a local minimum of V near x = (0.6, 0.4).
     pol = planted(
         scene, [([1.0, 0.0], -0.5, -0.3, 0.12, 60.0), ([0.0, 1.0], -0.3, -0.1, 0.12, 60.0)]
     )
-    cert = certify(pol, scene, depth=3, cell_size=0.125)
+    cert = certify(pol, scene, depth=3, cell_size=0.125, linear=linear)
     # Locate the minimum by brute force: the lowest V in its basin.
     xs = np.stack(np.meshgrid(np.linspace(0.5, 0.7, 201), np.linspace(0.3, 0.5, 201)), -1)
     xs = xs.reshape(-1, 2)
@@ -339,8 +347,11 @@ def test_max_cells_stops_the_refinement_and_keeps_a_partition(scene):
 
 def test_taylor_bound_certifies_more_than_first_order_intervals(scene):
     pol = random_policy(scene, (16, 16), seed=2, gain=2.0)
-    taylor = certify(pol, scene, depth=3, cell_size=0.125, boundary_depth=0)
-    first = certify(pol, scene, depth=3, cell_size=0.125, boundary_depth=0, bound="interval")
+    # Without the linear relaxations (which tighten both: test_crown.py).
+    taylor = certify(pol, scene, depth=3, cell_size=0.125, boundary_depth=0, linear="off")
+    first = certify(
+        pol, scene, depth=3, cell_size=0.125, boundary_depth=0, bound="interval", linear="off"
+    )
     assert taylor.info["bound"] == "taylor" and first.info["bound"] == "interval"
     assert taylor.certified_fraction > first.certified_fraction + 0.01
     # Same partition rules: the free area (certified + refuted + undecided + goal) agrees.
@@ -420,16 +431,16 @@ def test_splitting_certified_cells_at_the_edges_tightens_rho(scene):
 
 
 def test_a_coarser_region_of_attraction_mask_only_lowers_rho(scene, monkeypatch):
-    import lyapunov_policy.guarantees.certify as certify_module
+    import lyapunov_policy.guarantees.levels as levels_module
 
     pol = random_policy(scene, (16, 16), gain=0.05)
     fine = certify(pol, scene, depth=3, cell_size=0.125)
-    monkeypatch.setattr(certify_module, "MASK_CELLS", 16 * 16)
+    monkeypatch.setattr(levels_module, "MASK_CELLS", 16 * 16)
     coarse = certify(pol, scene, depth=3, cell_size=0.125)
     assert fine.info["mask_grid"] == [64, 64] and coarse.info["mask_grid"] == [16, 16]
     assert np.array_equal(fine.status, coarse.status)
     assert 0 < coarse.rho <= fine.rho
-    monkeypatch.setattr(certify_module, "MASK_CELLS", 8)
+    monkeypatch.setattr(levels_module, "MASK_CELLS", 8)
     with pytest.raises(CertificateError, match="too fine"):
         certify(pol, scene, depth=1, cell_size=0.125)
 
@@ -495,7 +506,31 @@ def test_cell_batches_do_not_change_the_certificate(scene):
     the same leaves, statuses and V bounds."""
     pol = random_policy(scene, (16, 16), gain=0.05)
     whole = certify(pol, scene, depth=3, cell_size=0.125)
-    small = certify(pol, scene, depth=3, cell_size=0.125, cell_batch=7)
+    small = certify(pol, scene, depth=3, cell_size=0.125, cell_batch=97)
     for name in ("lower", "upper", "status", "value_lower", "value_upper"):
         np.testing.assert_array_equal(getattr(small, name), getattr(whole, name))
     assert small.rho == whole.rho
+
+
+def test_speed_bounds_hold_with_a_learned_speed(scene):
+    """σ(x) ∈ [floor, 1] scales the speed: the cell bounds must hold the true ‖π(x)‖."""
+    from lyapunov_policy.guarantees.bounds import _speed_bounds
+    from lyapunov_policy.policy.speed import LearnedSpeed
+
+    rng = np.random.default_rng(3)
+    base = random_policy(scene)
+    learned = LearnedSpeed(
+        [(rng.normal(size=(8, 2)) * 3, rng.normal(size=8)), (rng.normal(size=(1, 8)) * 3, [0.0])],
+        scale=scene.scale,
+        floor=0.05,
+    )
+    policy = LyapunovPolicy(base.net, dataclasses.replace(base.speed, learned=learned))
+    lo = rng.uniform(scene.lower, scene.upper - 0.1, size=(200, 2))
+    hi = lo + rng.uniform(0.01, 0.1, size=(200, 2))
+    s_lo, s_hi = _speed_bounds(policy, lo, hi)
+    x = lo[:, None, :] + rng.uniform(size=(200, 50, 1)) * (hi - lo)[:, None, :]
+    speed = np.linalg.norm(policy(x.reshape(-1, 2)), axis=1).reshape(200, 50)
+    assert np.all(speed >= s_lo[:, None]) and np.all(speed <= s_hi[:, None])
+    # The floor matters: without it some sampled speeds fall below the old lower bound.
+    s_lo_plain, _ = _speed_bounds(base, lo, hi)
+    assert np.any(speed < s_lo_plain[:, None])

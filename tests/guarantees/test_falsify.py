@@ -174,3 +174,43 @@ def test_settings_are_checked_on_every_construction():
             FalsifySettings(**bad)
         with pytest.raises(SettingsError, match=next(iter(bad))):
             FalsifySettings().replace(**bad)
+
+
+def _hessian_eigenvalues(pol: LyapunovPolicy, x: np.ndarray, h: float = 1e-4) -> np.ndarray:
+    """(N, d) eigenvalues of the central-difference Hessian of V at x (N, d), ascending."""
+    out = []
+    for p in x:
+        rows = [
+            (pol.value_and_gradient((p + h * e)[None])[1][0]
+             - pol.value_and_gradient((p - h * e)[None])[1][0]) / (2 * h)
+            for e in np.eye(len(p))
+        ]  # fmt: skip
+        hess = np.array(rows)
+        out.append(np.linalg.eigvalsh(0.5 * (hess + hess.T)))
+    return np.array(out)
+
+
+def test_kinds_limit_the_search_and_minimum_drops_the_saddles(scene):
+    # Each dip strip makes V rise and fall along its normal: a minimum where the two strips
+    # cross nearest the goal and saddles next to it, all critical points of V.
+    pol = planted(
+        scene, [([1.0, 0.0], -0.5, -0.3, 0.12, 60.0), ([0.0, 1.0], -0.3, -0.1, 0.12, 60.0)]
+    )
+    every = falsify(pol, scene, kinds=("critical",), **FAST)
+    assert every.n_rollouts == 0 and set(every.kinds.tolist()) == {"critical"}
+    eig = _hessian_eigenvalues(pol, every.of_kind("critical"))
+    assert np.any(eig[:, 0] < 0) and np.any(eig[:, 0] > 0)  # saddles and a minimum
+    minima = falsify(pol, scene, kinds=("critical", "stuck"), critical="minimum", **FAST)
+    crit = minima.of_kind("critical")
+    assert 1 <= len(crit) < len(every)
+    assert np.all(_hessian_eigenvalues(pol, crit)[:, 0] > 0)  # only the minima are left
+    assert minima.n_rollouts == 150 and minima.counts()["stuck"] >= 10
+    assert minima.counts()["nonpositive"] == minima.counts()["no_decrease"] == 0
+    assert list(minima.settings["kinds"]) == ["critical", "stuck"]
+    with pytest.raises(SettingsError, match="critical"):
+        falsify(pol, scene, critical="saddle")
+    with pytest.raises(SettingsError, match="kinds"):
+        falsify(pol, scene, kinds=())
+    with pytest.raises(SettingsError, match="kinds"):
+        falsify(pol, scene, kinds=("wobbly",))
+    assert falsify_settings(kinds=np.array(["stuck"])).kinds == ("stuck",)

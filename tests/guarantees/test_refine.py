@@ -10,9 +10,11 @@ import torch
 
 from lyapunov_policy import parse_scene
 from lyapunov_policy.errors import SettingsError
+from lyapunov_policy.guarantees.falsify import Falsification
 from lyapunov_policy.guarantees.refine import (
     RefineError,
     RefineSettings,
+    backed_off_ends,
     cluster_starts,
     refine,
     refine_settings,
@@ -126,3 +128,96 @@ def test_refine_settings_take_numpy_kinds_and_check_every_construction():
     assert RefineSettings.from_dict(s.to_dict()) == s
     with pytest.raises(SettingsError, match="epochs"):
         s.replace(epochs=0)
+
+
+@pytest.mark.filterwarnings("ignore:Lyapunov training ended")
+def test_first_search_modulation_and_clean_means_the_seeding_kinds(
+    scene, refine_start, monkeypatch
+):
+    import lyapunov_policy.guarantees.refine as refine_module
+    from lyapunov_policy.avoidance.modulation import ModulatedPolicy
+
+    searched = []
+    real = refine_module.falsify
+
+    def spy(policy, *args, **kwargs):
+        searched.append(policy)
+        return real(policy, *args, **kwargs)
+
+    monkeypatch.setattr(refine_module, "falsify", spy)
+    demos, policy = refine_start
+    first = real(policy, scene, **FALSIFY)
+    assert first.counts()["nonpositive"] > 0 and first.counts()["left_limits"] == 0
+    # Only kinds the falsifier did not find seed demonstrations: nothing to fix, no search.
+    res = refine(policy, scene, demos, kinds=("left_limits",), first=first, falsify_with=FALSIFY)
+    assert res.status == "clean" and res.rounds == [] and res.policy is policy
+    assert res.final is first and searched == []
+    # The falsifier's rollouts use the caller's modulation.
+    res = refine(policy, scene, demos, rounds=1, max_starts=1, epochs=5, falsify_with=FALSIFY,
+                 modulation={"influence": 0.05}, kinds=("nonpositive",))  # fmt: skip
+    assert len(searched) == 2 and all(isinstance(p, ModulatedPolicy) for p in searched)
+    assert all(p.settings.influence == 0.05 for p in searched)
+    assert res.rounds[0]["planned"] == 1 and res.status in ("clean", "budget")
+
+
+def _found(n: int) -> Falsification:
+    """A falsification with ``n`` stuck runs (at the origin)."""
+    pts = np.zeros((n, 2))
+    return Falsification(
+        points=pts, kinds=np.full(n, "stuck"), values=np.ones(n), margins=np.ones(n),
+        sources=np.full(n, "rollout"), final=pts, n_grid=1, n_rollouts=n, elapsed=0.0,
+    )  # fmt: skip
+
+
+def test_keep_best_returns_the_round_with_the_fewest_counterexamples(
+    scene, refine_start, monkeypatch
+):
+    import lyapunov_policy.guarantees.refine as refine_module
+
+    demos, policy = refine_start
+    script = iter([_found(1), _found(2)])  # after round 1, after round 2
+    trained: list[object] = []
+
+    markers = {1: demos.subset([0]), 2: demos.subset([1])}  # the dataset of each round
+
+    def plan(loop, found, number, current):
+        loop.demos = markers[number]
+        return {"round": number, "counterexamples": found.counts(), "total": len(found),
+                "starts": 1, "planned": 1, "failed": 0}  # fmt: skip
+
+    def retrain(loop, current):
+        trained.append(object())
+        return trained[-1], "converged"
+
+    monkeypatch.setattr(refine_module, "falsify", lambda *a, **k: next(script))
+    monkeypatch.setattr(refine_module, "_plan_round", plan)
+    monkeypatch.setattr(refine_module, "_retrain", retrain)
+    first = _found(3)
+    for keep_best, kept, returned in ((True, 1, 0), (False, 2, 1)):
+        script = iter([_found(1), _found(2)])
+        trained.clear()
+        res = refine(policy, scene, demos, rounds=2, kinds=("stuck",), first=first,
+                     keep_best=keep_best)  # fmt: skip
+        assert res.kept_round == kept and res.policy is trained[returned]
+        assert len(res.final) == kept and res.demonstrations_added == kept
+        assert res.demos is markers[kept]
+        assert len(res.rounds) == 2 and res.status == "budget"
+        assert res.summary()["kept_round"] == kept
+
+
+def test_backed_off_ends_are_free_starts_against_the_flow(scene):
+    from tests.guarantees.test_falsify import small_policy
+
+    policy = small_policy(scene)  # V ≈ ‖u‖: the flow heads for the goal, into the block here
+    # Left of the block (its face at x = 0.4, robot half-size 0.03): closer than d_safe.
+    ends = np.array([[0.355, 0.75], [0.36, 0.7], [3.0, 3.0]])  # the last: far outside
+    assert not scene.is_free(ends).any()
+    got = backed_off_ends(scene, policy, ends)
+    assert len(got) == 2 and np.all(scene.is_free(got))
+    away = -policy(ends[: len(got)])
+    away /= np.linalg.norm(away, axis=1, keepdims=True)
+    moved = got - ends[: len(got)]
+    dist = np.linalg.norm(moved, axis=1)
+    assert np.all(dist <= 10 * scene.safety_distance + 1e-12)
+    np.testing.assert_allclose(moved / dist[:, None], away, atol=1e-9)
+    assert backed_off_ends(scene, policy, np.zeros((0, 2))).shape == (0, 2)

@@ -649,8 +649,12 @@ FLAT_NAMES = {
     "end_tolerance", "max_speed", "taper_radius", "dtype", "threads", "workspace_points",
     "workspace_box", "workspace_pad", "workspace_delta", "goal_radius", "guide_points",
     "guide_box", "guide_pad", "guide_lookahead", "guide_delta", "guide_weight", "guide_hard",
-    "guide_positivity", "checkpoint_every",
+    "guide_positivity", "checkpoint_every", "cpu_budget", "learned_speed",
+    "learned_speed_hidden", "learned_speed_steps", "learned_speed_lr", "learned_speed_floor",
+    "learned_speed_taper",
 }  # fmt: skip
+#: Added after the first model files: a file without them still reads (their defaults).
+NEWER_NAMES = {name for name in FLAT_NAMES if name.startswith("learned_speed")} | {"cpu_budget"}
 
 
 def test_grouped_settings_keep_every_flat_name() -> None:
@@ -662,6 +666,8 @@ def test_grouped_settings_keep_every_flat_name() -> None:
     assert set(flat) == FLAT_NAMES  # files keep the flat layout
     assert flat["workspace_box"] == [[0.0, 0.0], [1.0, 2.0]]
     assert settings_from_dict(LyapunovSettings, flat) == s  # and read it back
+    older = {k: v for k, v in flat.items() if k not in NEWER_NAMES}
+    assert settings_from_dict(LyapunovSettings, older) == s  # an older file's settings
     assert s.replace(guide_weight=1.0).guide.weight == 1.0 and s.replace().guide.points == 256
     with pytest.raises(SettingsError, match="dtype"):
         lyapunov_settings(dtype="float16")

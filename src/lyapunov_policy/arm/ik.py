@@ -134,7 +134,7 @@ def dls_step(
     if locked is not None:
         jac = np.where(locked[:, None, :], 0.0, jac)
     n = robot.n_joints
-    if not settings.orientation:
+    if not holds_orientation(robot, settings):
         pinv = _damped_pinv(jac[:, :3], settings.damping)
         dq = np.einsum("bnm,bm->bn", pinv, error[:, :3])
         if settings.posture_gain > 0:
@@ -163,6 +163,12 @@ def dls_step(
 
 def _free_yaw(robot: RobotModel, settings: IKSettings) -> bool:
     return bool(robot.free_yaw if settings.free_yaw is None else settings.free_yaw)
+
+
+def holds_orientation(robot: RobotModel, settings: IKSettings) -> bool:
+    """Whether IK holds the payload's orientation: ``settings.orientation``, for an arm that
+    can (``robot.hold_orientation``: 6 joints or more unless the model says otherwise)."""
+    return bool(settings.orientation and robot.hold_orientation)
 
 
 def solve_ik(
@@ -194,7 +200,8 @@ def solve_ik(
         if settings is not None and not overrides
         else build_settings(IKSettings, settings, **overrides)
     )
-    free = _free_yaw(robot, s) and s.orientation
+    orient = holds_orientation(robot, s)
+    free = _free_yaw(robot, s) and orient
     x = np.atleast_2d(np.asarray(target, dtype=np.float64))
     if x.ndim != 2 or x.shape[1] != 3 or not np.all(np.isfinite(x)):
         raise RobotError(f"IK targets must be finite with shape (B, 3), got {np.shape(target)}")
@@ -203,7 +210,7 @@ def solve_ik(
     yaw_before = np.full(len(x), np.inf)
     it = 0
     for it in range(1, s.iterations + 1):
-        e = ik_errors(robot, q, x, s.orientation, free)
+        e = ik_errors(robot, q, x, orient, free)
         done = (np.linalg.norm(e[:, :3], axis=1) <= s.tolerance) & (
             np.linalg.norm(e[:, rows], axis=1) <= s.orientation_tolerance
         )
@@ -216,7 +223,7 @@ def solve_ik(
         dq = _clamped_step(robot, q, e, s, free)
         dq[done] = 0.0
         q = robot.clip(q + dq)
-    e = ik_errors(robot, q, x, s.orientation, free)
+    e = ik_errors(robot, q, x, orient, free)
     pe = np.linalg.norm(e[:, :3], axis=1)
     oe = np.linalg.norm(e[:, rows], axis=1)
     ok = (pe <= s.tolerance) & (oe <= s.orientation_tolerance)
@@ -257,6 +264,7 @@ __all__ = [
     "IKResult",
     "IKSettings",
     "dls_step",
+    "holds_orientation",
     "ik_errors",
     "solve_ik",
     "tilt_and_yaw",

@@ -54,6 +54,18 @@ class Shape:
     rotation: FloatArray | None = None  # (3, 3), shape frame -> link frame
     radius: float = 0.0  # m
     length: float = 0.0  # m, a cylinder's full length
+    faces: NDArray[np.int64] | None = None  # (f, 3) a mesh's triangles (for rendering)
+    render: bool = True  # drawn in frames (False: one end of a swept finger's travel)
+
+    def surface(self) -> tuple[FloatArray, NDArray[np.int64]]:
+        """Triangles to draw: (vertices (m, 3), faces (f, 3)); a mesh's own, the convex hull of
+        :meth:`samples` for boxes and primitives."""
+        pts = self.samples()
+        if self.faces is not None:
+            return pts, self.faces
+        from scipy.spatial import ConvexHull as QHull
+
+        return pts, np.asarray(QHull(pts).simplices, dtype=np.int64)
 
     def support(self, dirs: FloatArray) -> FloatArray:
         """h(d) = max over the shape of d · x for unit rows ``dirs`` (k, 3); (k,) m."""
@@ -124,7 +136,9 @@ def mesh_shape(path: Path, scale: FloatArray, transform: FloatArray, link: str) 
     if not np.all(np.isfinite(verts)):
         raise RobotError(f"link {link!r}: collision mesh {str(path)!r} has non-finite vertices")
     pts = (verts * scale) @ transform[:3, :3].T + transform[:3, 3]
-    return Shape("points", str(path), points=pts)
+    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    ok = len(faces) > 0 and faces.min() >= 0 and faces.max() < len(pts)
+    return Shape("points", str(path), points=pts, faces=faces if ok else None)
 
 
 def _polytope(dirs: FloatArray, offsets: FloatArray, inside: FloatArray) -> FloatArray:

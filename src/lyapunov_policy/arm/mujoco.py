@@ -43,6 +43,11 @@ def _import_mujoco() -> Any:
     return mujoco
 
 
+def fmt_ints(a: ArrayLike) -> str:
+    """Integers separated by spaces (MJCF mesh faces)."""
+    return " ".join(str(int(v)) for v in np.asarray(a).ravel())
+
+
 def build_mjcf(robot: RobotModel, scene: Scene, margin: float = 0.0) -> str:
     """MJCF text of ``robot`` in ``scene``: obstacles as world geoms, one body per link with its
     hull as a convex mesh, the payload on the flange. Robot geoms collide only with obstacle
@@ -61,12 +66,27 @@ def build_mjcf(robot: RobotModel, scene: Scene, margin: float = 0.0) -> str:
     names = robot.hull_names
     for k, h in enumerate(hulls):
         assets.append(f'<mesh name="hull{k}" vertex="{fmt_numbers(h.world_vertices)}"/>')
+    meshes = robot.link_meshes
+    # With the links' real surfaces, frames draw those (visual geoms that never collide) and
+    # the link hulls, which still give every contact, go to geom group 3 (not drawn).
+    for k, (v, f) in enumerate(meshes or ()):
+        assets.append(
+            f'<mesh name="surface{k}" vertex="{fmt_numbers(v)}" face="{fmt_ints(f)}" '
+            'inertia="shell"/>'
+        )
 
     def geom(k: int, rgba: str) -> str:
-        return (
+        hidden = ' group="3"' if meshes is not None and k < len(meshes) else ""
+        out = (
             f'<geom name="robot:{names[k]}" type="mesh" mesh="hull{k}" rgba="{rgba}" '
-            f'contype="1" conaffinity="0" margin="{margin:.9g}"/>'
+            f'contype="1" conaffinity="0" margin="{margin:.9g}"{hidden}/>'
         )
+        if hidden:
+            out += (
+                f'<geom name="surface_{k}" type="mesh" mesh="surface{k}" rgba="{rgba}" '
+                'contype="0" conaffinity="0" mass="0"/>'
+            )
+        return out
 
     tb = robot.T_world_base
     quat = fmt_numbers(quat_wxyz(tb[:3, :3]))

@@ -173,8 +173,10 @@ class NLPBuilder:
 
         qa, qb, _, pa, _, pb, rb = self._ends()
         obj = ca.sumsqr(pb - pa) + self.joint_regularization * ca.sumsqr(qb - qa)
-        m = ca.DM(self.robot.payload_rotation.T) @ rb  # identity when the orientation is held
-        g = ca.vertcat(qb - qa, m[1, 0], m[2, 0], m[2, 1])
+        g = qb - qa
+        if self.robot.hold_orientation:  # (an arm of fewer joints carries it as it comes)
+            m = ca.DM(self.robot.payload_rotation.T) @ rb  # identity when the orientation is held
+            g = ca.vertcat(g, m[1, 0], m[2, 0], m[2, 1])
         return make_block("segment", ca.vertcat(qa, qb), obj, g)
 
     def _goal_block(self) -> Block:
@@ -361,8 +363,9 @@ class NLPBuilder:
         rows = self.clearance.rows
         target = self.scene.safety_distance + self.sweep_margin
         lim = r.max_speed * dt
-        lbg = [np.tile(np.concatenate([-lim, np.zeros(3)]), N), np.zeros(3)]
-        ubg = [np.tile(np.concatenate([lim, np.zeros(3)]), N), np.zeros(3)]
+        rot = np.zeros(3 if r.hold_orientation else 0)  # the held orientation's rows
+        lbg = [np.tile(np.concatenate([-lim, rot]), N), np.zeros(3)]
+        ubg = [np.tile(np.concatenate([lim, rot]), N), np.zeros(3)]
         w0_ab = np.zeros((4, P))
         for c, key in enumerate(order):
             seg_c, k, j = key

@@ -70,12 +70,17 @@ class PybulletSimulator(Simulator):
         cid = p.connect(p.DIRECT)
         self._cid = cid
 
-        def shapes(h: ConvexHull, verts: FloatArray, rgba: list[float]) -> tuple[int, int]:
+        surfaces = dict(enumerate(robot.link_meshes or ()))  # link index -> its real surface
+
+        def shapes(
+            h: ConvexHull, verts: FloatArray, rgba: list[float], link: int = -1
+        ) -> tuple[int, int]:
             col = p.createCollisionShape(p.GEOM_MESH, vertices=verts.tolist(), physicsClientId=cid)
-            tri = h.simplices
+            # Frames draw a link's real surface where the model has one, else its hull.
+            shown, tri = surfaces[link] if link in surfaces else (verts, h.simplices)
             vis = p.createVisualShape(
                 p.GEOM_MESH,
-                vertices=verts.tolist(),
+                vertices=np.asarray(shown).tolist(),
                 indices=np.concatenate([tri, tri[:, ::-1]]).ravel().tolist(),  # both faces
                 rgbaColor=rgba,
                 physicsClientId=cid,
@@ -88,11 +93,12 @@ class PybulletSimulator(Simulator):
             col, vis = shapes(obs.hull, obs.hull.world_vertices, rgba)
             self._obstacle_bodies.append(p.createMultiBody(0.0, col, vis, physicsClientId=cid))
         grey = list(LINK_RGBA)
-        base_col, base_vis = shapes(robot.links[0], robot.links[0].vertices, grey)
+        base_col, base_vis = shapes(robot.links[0], robot.links[0].vertices, grey, 0)
         cols, viss = [], []
-        for h in [*robot.links[1:], robot.payload_hull]:
+        for k, h in enumerate([*robot.links[1:], robot.payload_hull], start=1):
             rgba = list(PAYLOAD_RGBA) if h is robot.links[-1] else grey
-            c, v = shapes(h, h.vertices, list(PAYLOAD_RGBA) if h.name == "payload" else rgba)
+            rgba = list(PAYLOAD_RGBA) if h.name == "payload" else rgba
+            c, v = shapes(h, h.vertices, rgba, k if k < len(robot.links) else -1)
             cols.append(c)
             viss.append(v)
         n = robot.n_joints

@@ -96,6 +96,8 @@ class RobotModel:
         payload_rotation: ArrayLike | None = None,
         rest: ArrayLike | None = None,
         free_yaw: bool = False,
+        hold_orientation: bool | None = None,
+        link_meshes: tuple[tuple[FloatArray, NDArray[np.int64]], ...] | None = None,
     ) -> None:
         if not joints:
             raise RobotError(f"robot {name!r}: needs at least one joint")
@@ -128,6 +130,16 @@ class RobotModel:
         self.max_speed = np.array([j.max_speed for j in joints])  # (n,) rad/s
         self.rest = np.zeros(self.n_joints) if rest is None else np.asarray(rest, dtype=np.float64)
         self.free_yaw = bool(free_yaw)
+        # An arm with fewer than 6 joints cannot hold a 3D orientation everywhere: it carries
+        # the payload at whatever orientation its position gives (position-only IK and NLP).
+        self.hold_orientation = (
+            len(joints) >= 6 if hold_orientation is None else bool(hold_orientation)
+        )
+        # The links' real surfaces for frames (vertices (m, 3), faces (f, 3) per link, link
+        # frames; None: frames draw the hulls), e.g. a URDF's collision meshes.
+        if link_meshes is not None and len(link_meshes) != len(links):
+            raise RobotError(f"robot {name!r}: link_meshes needs one mesh per link hull")
+        self.link_meshes = None if link_meshes is None else tuple(link_meshes)
         if payload_rotation is None:
             payload_rotation = self.flange(np.zeros(self.n_joints))[:3, :3]
         self.payload_rotation = np.asarray(payload_rotation, dtype=np.float64).reshape(3, 3)
@@ -163,11 +175,17 @@ class RobotModel:
         joints = [Joint(*row) for row in chain.joints]
         held = Payload(np.full(3, 0.02), np.zeros(3)) if payload is None else payload
         q0 = default_rest(chain) if rest is None else np.asarray(rest, dtype=np.float64)
+        if q0.shape != (len(joints),):
+            raise RobotError(
+                f"robot {chain.name!r}: rest has shape {q0.shape}, one angle per joint needs "
+                f"({len(joints)},)"
+            )
         args = (chain.name, joints, list(chain.links), held, chain.T_world_base)
+        meshes = chain.meshes or None
         robot = cls(*args, list(chain.link_names), payload_rotation, q0, free_yaw)
-        if payload_rotation is None:
-            robot = cls(*args, list(chain.link_names), robot.flange(q0)[:3, :3], q0, free_yaw)
-        return robot
+        held_rotation = robot.flange(q0)[:3, :3] if payload_rotation is None else payload_rotation
+        names = list(chain.link_names)
+        return cls(*args, names, held_rotation, q0, free_yaw, link_meshes=meshes)
 
     @property
     def n_joints(self) -> int:
@@ -184,6 +202,10 @@ class RobotModel:
         turning about the vertical: the upright ``sides``-gon prism around the circle its
         vertices reach (for a cylindrical payload, barely larger than the payload itself)."""
         verts = (self.payload_hull.vertices - self.payload.offset) @ self.payload_rotation.T
+        if not self.hold_orientation:  # any orientation: the cube around the payload's ball
+            radius = float(np.max(np.linalg.norm(verts, axis=1)))
+            return ConvexHull.box(np.zeros(3), np.full(3, 2.0 * radius), [0.0, 0.0, 0.0],
+                                  name="payload")  # fmt: skip
         if self.free_yaw:
             radius = float(np.max(np.linalg.norm(verts[:, :2], axis=1)))
             z0, z1 = float(verts[:, 2].min()), float(verts[:, 2].max())

@@ -97,9 +97,16 @@ def marker_rgba(kind: str) -> tuple[float, float, float, float]:
 
 
 def default_camera(scene: Scene) -> tuple[FloatArray, float, float, float]:
-    """(lookat (3,) m, distance m, azimuth °, elevation °) that frames ``scene``."""
+    """(lookat (3,) m, distance m, azimuth °, elevation °) that frames ``scene``: the view of
+    a workspace up to :data:`CAMERA_SCENE_SIZE` across, moved back in proportion for larger
+    ones (the Panda's shelf)."""
     centre = (scene.lower + scene.upper) / 2
-    return (centre - [0.02, 0.0, 0.04], 0.8, 55.0, -22.0)
+    f = max(1.0, scene.scale / CAMERA_SCENE_SIZE)
+    return (centre - f * np.array([0.02, 0.0, 0.04]), 0.8 * f, 55.0, -22.0)
+
+
+#: The workspace size (m) the default camera frames without moving back (the Meca500's shelf).
+CAMERA_SCENE_SIZE = 0.35
 
 
 def check_3d(scene: Scene) -> None:

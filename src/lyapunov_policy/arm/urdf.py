@@ -31,6 +31,7 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -71,6 +72,8 @@ class UrdfChain:
     collision_points: tuple[FloatArray, ...]  # (m_k, 3) sampled collision geometry, model frames
     merged: tuple[tuple[str, ...], ...]  # URDF links whose geometry each model link holds
     ignored_links: tuple[str, ...]  # links behind off-chain moving joints (not in any hull)
+    # per model link: its collision surfaces to draw (vertices (m, 3), faces (f, 3)), model frame
+    meshes: tuple[tuple[FloatArray, NDArray[np.int64]], ...] = ()
 
 
 def _parse(path: Path) -> tuple[str, dict[str, ET.Element], dict[str, UrdfJoint]]:
@@ -239,16 +242,17 @@ def _hulls(
     ctx: tuple[str, Path, tuple[Path, ...]],
     mesh_margin: float,
     cap: int,
-) -> tuple[list[ConvexHull], list[FloatArray], list[tuple[str, ...]], list[str]]:
+) -> tuple[list[ConvexHull], list[FloatArray], list[tuple[str, ...]], list[str], list[Any]]:
     """Per model link: its hull, its sampled collision points (model frame), the URDF links
-    merged into it; and the links left out. ``tree`` is (links on the chain, joints by child,
-    links by name)."""
+    merged into it; the links left out; per model link, its surfaces to draw
+    (:func:`_surfaces`). ``tree`` is (links on the chain, joints by child, links by name)."""
     on_chain, by_child, links = tree
     n = len(seg.moving)
     hulls: list[ConvexHull] = []
     points: list[FloatArray] = []
     merged: list[tuple[str, ...]] = []
     ignored: list[str] = []
+    meshes: list[Any] = []
     for k, group in enumerate(seg.groups):
         name = tip if k == n else group[0][0]
         model_from_urdf = np.linalg.inv(S[k])
@@ -265,7 +269,25 @@ def _hulls(
             points.append(np.zeros((0, 3)))
         hulls.append(hull)
         merged.append(tuple(names))
-    return hulls, points, merged, ignored
+        meshes.append(_surfaces(shapes, hull))
+    return hulls, points, merged, ignored, meshes
+
+
+def _surfaces(shapes: list[Shape], hull: ConvexHull) -> tuple[FloatArray, NDArray[np.int64]]:
+    """One link's collision surfaces as one triangle mesh (vertices (m, 3), faces (f, 3)): the
+    shapes drawn in frames (:attr:`Shape.render`), or the hull where the link has none."""
+    verts: list[FloatArray] = []
+    faces: list[NDArray[np.int64]] = []
+    count = 0
+    for shape in shapes:
+        if shape.render:
+            v, f = shape.surface()
+            verts.append(v)
+            faces.append(f + count)
+            count += len(v)
+    if not verts:
+        return _surfaces([Shape("points", hull.name, points=hull.vertices)], hull)
+    return np.vstack(verts), np.vstack(faces)
 
 
 def read_urdf(
@@ -294,7 +316,7 @@ def read_urdf(
     on_chain = {base, *(j.child for j in chain)}
     ctx = (where, path.parent, tuple(Path(d) for d in package_dirs))
     tree = (on_chain, by_child, links)
-    hulls, points, merged, ignored = _hulls(seg, S, tip, tree, ctx, mesh_margin, cap)
+    hulls, points, merged, ignored, meshes = _hulls(seg, S, tip, tree, ctx, mesh_margin, cap)
     n = len(seg.moving)
     T_base_model = np.eye(4)
     T_base_model[:3, :3] = rot[0]
@@ -309,6 +331,7 @@ def read_urdf(
         collision_points=tuple(points),
         merged=tuple(merged),
         ignored_links=tuple(ignored),
+        meshes=tuple(meshes),
     )
 
 

@@ -8,6 +8,7 @@ of prismatic ones, left out (and listed) behind any other joint.
 
 from __future__ import annotations
 
+import dataclasses
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -133,10 +134,11 @@ def collision_shapes(
 def transform_shape(s: Shape, tf: FloatArray) -> Shape:
     """``s`` moved by the (4, 4) transform ``tf``."""
     if s.points is not None:
-        return Shape(s.kind, s.source, points=s.points @ tf[:3, :3].T + tf[:3, 3])
+        pts = s.points @ tf[:3, :3].T + tf[:3, 3]
+        return Shape(s.kind, s.source, points=pts, faces=s.faces, render=s.render)
     assert s.center is not None and s.rotation is not None
     c, r = tf[:3, :3] @ s.center + tf[:3, 3], tf[:3, :3] @ s.rotation
-    return Shape(s.kind, s.source, None, c, r, s.radius, s.length)
+    return Shape(s.kind, s.source, None, c, r, s.radius, s.length, render=s.render)
 
 
 def subtree_shapes(
@@ -165,6 +167,8 @@ def subtree_shapes(
                 slide = np.eye(4)
                 slide[:3, 3] = s * j.axis
                 part, m, ig = subtree_shapes(j.child, tf @ slide, on_chain, by_child, links, ctx)
+                if s == lo:  # frames draw the finger once, at the upper end (open)
+                    part = [dataclasses.replace(x, render=False) for x in part]
                 sub += part
         else:
             sub, m, ig = [], [], descendants(j.child, by_child)

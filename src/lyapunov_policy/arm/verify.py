@@ -74,7 +74,8 @@ def _limit_failures(robot: RobotModel, scene: Scene, q: FloatArray, dt: float) -
     miss = float(np.linalg.norm(r.payload_position(q[-1]) - scene.goal))
     if miss > 1e-5:
         msgs.append(f"payload ends {miss:.3g} m from the goal")
-    if np.abs(r.flange(q)[:, :3, :3] - r.payload_rotation).max() > 1e-4:
+    held = r.hold_orientation
+    if held and np.abs(r.flange(q)[:, :3, :3] - r.payload_rotation).max() > 1e-4:
         msgs.append("payload orientation not held")
     return msgs
 

@@ -59,6 +59,7 @@ def modulate(
     velocity_limit: FloatArray | None = None,
     directions: FloatArray | None = None,
     bound: StepBound | None = None,
+    obstacle_velocity: FloatArray | None = None,
 ) -> FloatArray:
     """Modulated velocities (B, d) of nominal ``velocity`` (B, d), m/s.
 
@@ -73,6 +74,13 @@ def modulate(
     the velocity limit, in that order (``docs/modulation.md#several-obstacles``,
     ``#the-stuck-free-variant-the-default``). The B = 1 twin is
     :class:`~lyapunov_policy.avoidance.single.SingleModulation`.
+
+    ``obstacle_velocity`` (B, J, d) m/s, the velocity of each obstacle's material point nearest
+    to the robot (None: the obstacles stand still): each factor then acts on the velocity
+    relative to its obstacle, u ← v_j + M_j (u − v_j), the tail effect, escape and leaving
+    judged in that frame, and the velocity limit scales towards the nearest obstacle's
+    velocity instead of towards 0 (``docs/modulation.md#moving-obstacles``). The guard
+    (``PAPER``) stays in the world frame.
     """
     u = np.array(velocity, dtype=np.float64)  # (B, d), updated in place
     b, n_obs = sd.shape
@@ -86,6 +94,9 @@ def modulate(
     for rank in range(n_obs - 1, -1, -1):
         j = order[:, rank]
         n = normals[rows, j]  # (B, d)
+        vj = None if obstacle_velocity is None else obstacle_velocity[rows, j]  # (B, d)
+        if vj is not None:
+            u -= vj  # into obstacle j's frame
         lam_r, lam_e = lam_r_all[rows, j], lam_e_all[rows, j]
         un = np.einsum("bd,bd->b", u, n)  # (B,) normal component, > 0: moving away
         away = un >= 0.0
@@ -98,27 +109,49 @@ def modulate(
             removed = np.where(outside, np.minimum(1.0 - lam_r, 1.0) * -un, 0.0)  # (B,) m/s
             slowed = np.flatnonzero(removed > 0.0)
             u_in = u[slowed]  # (S, d) the velocity before the factor
-        u *= lam_e[:, None]
-        if directions is None:
-            u += ((lam_r - lam_e) * un)[:, None] * n
-        else:
-            r = directions[rows, j]
-            nr = np.einsum("bd,bd->b", r, n)  # (B,) > 0 outside
-            ok = nr >= MIN_ALIGNMENT
-            r = np.where(ok[:, None], r, n)
-            a = un / np.where(ok, nr, 1.0)  # r-coordinate of u in the basis E
-            u += ((lam_r - lam_e) * a)[:, None] * r
+        _factor(u, un, n, lam_r, lam_e, None if directions is None else directions[rows, j])
         if settings.escape and slowed.size:
             _escape(u, u_in, n, settings.escape_speed * removed, slowed)
+        if vj is not None:
+            u += vj
         if n_obs > 1:
             np.maximum(speed, np.sqrt(np.einsum("bd,bd->b", u, u)), out=speed)
+    nearest_v = None if obstacle_velocity is None else obstacle_velocity[rows, order[:, 0]]
     if settings.escape and n_obs:
+        if nearest_v is not None:
+            u -= nearest_v
         _leave(u, sd_m, normals, order[:, 0], settings.escape_speed * nominal_speed)
+        if nearest_v is not None:
+            u += nearest_v
     if settings.guard and n_obs > 1:
         _guard(u, sd_m, normals, lam_r_all, speed)
     if bound is not None:
         bound_step(u, bound)
+    if nearest_v is not None:
+        return _limit_towards(u, velocity_limit, settings, nearest_v, bound)
     return _limit(u, velocity_limit, settings)
+
+
+def _factor(
+    u: FloatArray,
+    un: FloatArray,
+    n: FloatArray,
+    lam_r: FloatArray,
+    lam_e: FloatArray,
+    r: FloatArray | None,
+) -> None:
+    """u ← M_j u in place, M_j = λ_e I + (λ_r − λ_e) r nᵀ / (nᵀ r) for u (B, d) with normal
+    component un (B,), normals n (B, d), the factor's λ's (B,) and first basis vectors r
+    (B, d) (None: r = n; where n·r is below MIN_ALIGNMENT, r = n too)."""
+    u *= lam_e[:, None]
+    if r is None:
+        u += ((lam_r - lam_e) * un)[:, None] * n
+        return
+    nr = np.einsum("bd,bd->b", r, n)  # (B,) > 0 outside
+    ok = nr >= MIN_ALIGNMENT
+    r = np.where(ok[:, None], r, n)
+    a = un / np.where(ok, nr, 1.0)  # r-coordinate of u in the basis E
+    u += ((lam_r - lam_e) * a)[:, None] * r
 
 
 def _escape(
@@ -198,6 +231,49 @@ def _limit(
         return u
     ratio = np.max(np.abs(u) / velocity_limit, axis=1)  # (B,)
     return u / np.maximum(ratio, 1.0)[:, None]
+
+
+def _limit_towards(
+    u: FloatArray,
+    velocity_limit: FloatArray | None,
+    settings: ModulationSettings,
+    anchor: FloatArray,
+    bound: StepBound | None = None,
+) -> FloatArray:
+    """The velocity limit for moving obstacles: u (B, d) is pulled towards ``anchor`` (B, d)
+    (the nearest obstacle's velocity, clipped into the limits and put through the step bound
+    itself), u ← a + α (u − a) with the largest α in [0, 1] that meets the limit. The anchor
+    meets the nearest obstacle's bound (and, after the bound, the others where it can), and
+    the bounds are half-spaces, so this keeps them where scaling towards 0 would not (an
+    approaching obstacle needs a velocity away from it)."""
+    if velocity_limit is None or not settings.respect_velocity_limit:
+        return u
+    over = np.abs(u) > velocity_limit  # (B, d)
+    rows = np.flatnonzero(over.any(axis=1))
+    if rows.size == 0:
+        return u
+    a = np.clip(anchor[rows], -velocity_limit, velocity_limit)
+    if bound is not None:
+        bound_step(a, _rows_of(bound, rows))
+    ur = u[rows]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        alpha = (np.sign(ur) * velocity_limit - a) / (ur - a)  # (R, d) where the axis is over
+    alpha = np.where(over[rows], np.clip(alpha, 0.0, 1.0), 1.0).min(axis=1)
+    out = u.copy()
+    out[rows] = a + alpha[:, None] * (ur - a)
+    return out
+
+
+def _rows_of(bound: StepBound, rows: NDArray[np.intp]) -> StepBound:
+    """The step bound of the given rows only."""
+    return StepBound(
+        bound.distances[rows],
+        bound.normals[rows],
+        bound.bounded[rows],
+        bound.dt,
+        bound.kappa,
+        None if bound.speeds is None else bound.speeds[rows],
+    )
 
 
 def modulation_matrix(

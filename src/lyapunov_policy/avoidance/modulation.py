@@ -22,7 +22,7 @@ above, so ``from lyapunov_policy.avoidance.modulation import ...`` keeps working
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -34,6 +34,7 @@ from lyapunov_policy.avoidance.matrix import (
     modulate,
     modulation_matrix,
 )
+from lyapunov_policy.avoidance.moving import MovingObstacles
 from lyapunov_policy.avoidance.reference import reference_points
 from lyapunov_policy.avoidance.settings import (
     AUTO_INFLUENCE,
@@ -42,12 +43,19 @@ from lyapunov_policy.avoidance.settings import (
     REFERENCES,
     ModulationSettings,
 )
-from lyapunov_policy.avoidance.single import SingleModulation
+from lyapunov_policy.avoidance.single import ObstacleMotion, SingleModulation, velocity_moving
 from lyapunov_policy.avoidance.step_bound import STEP_FLOOR, StepBound, bound_step, step_faces
-from lyapunov_policy.errors import GeometryError, ModelFileError, SceneError, SettingsError
+from lyapunov_policy.errors import (
+    ExportError,
+    GeometryError,
+    ModelFileError,
+    SceneError,
+    SettingsError,
+)
 from lyapunov_policy.limits import MAX_SCENE_FILE_BYTES
 from lyapunov_policy.policy import Policy, policy_class
 from lyapunov_policy.scene.clearance import PlanarClearance
+from lyapunov_policy.scene.motion import ObstacleStates
 from lyapunov_policy.scene.scene import Scene, parse_scene
 from lyapunov_policy.settings import build_settings, settings_dict, settings_from_dict
 
@@ -126,6 +134,73 @@ class ModulatedPolicy(Policy):
             if isinstance(kernel, PlanarClearance)
             else None
         )
+        self._moving: MovingObstacles | None = None  # set once an obstacle leaves its home
+        if scene.moving:
+            self.set_states(scene.obstacle_states(0.0))
+
+    # -- moving obstacles (docs/modulation.md#moving-obstacles) --------------------------------
+    def set_states(self, states: ObstacleStates) -> None:
+        if self._moving is None:
+            self._moving = MovingObstacles(self.scene, self._references)
+        self._moving.apply(states)
+        self._distances = self._moving.kernel
+        self._references = self._moving.references
+        self._twin: tuple[SingleModulation, ObstacleMotion] | None = None  # built on demand
+
+    def set_time(self, t: float) -> None:
+        """Put every obstacle at its pose and velocity at time ``t`` (s) of the scene's motions
+        (static obstacles at home); rollouts in a moving scene call it before each step."""
+        if self.scene.obstacles:
+            self.set_states(self.scene.obstacle_states(t))
+
+    def update(
+        self,
+        poses: Mapping[str, ArrayLike] | ArrayLike | None = None,
+        velocities: Mapping[str, ArrayLike] | ArrayLike | None = None,
+        time: float | None = None,
+    ) -> None:
+        """Obstacle poses and velocities from perception, by name (a dict) or for every
+        obstacle in scene order (an array (J, 3) in 2D, (J, 6) in 3D): 2D pose
+        ``[x, y, θ]`` of the obstacle's pivot (the centroid of its home vertices; home is
+        ``[pivot, 0]``), velocity ``[v_x, v_y, ω]``; 3D ``[x, y, z, roll, pitch, yaw]`` and
+        ``[v, ω]`` (world axes). An obstacle not named keeps its pose and velocity. Nothing
+        heavy is rebuilt where the clearance kernel can move its obstacles
+        (``set_displacements``). A bad update (an unknown name, a wrong shape, NaN) raises
+        :class:`~lyapunov_policy.errors.GeometryError` naming the obstacle and changes
+        nothing: the policy keeps its last valid state."""
+        if not self.scene.obstacles:
+            raise GeometryError(f"update: scene {self.scene.name!r} has no obstacles")
+        if self._moving is None:
+            self._moving = MovingObstacles(self.scene, self._references)
+        self.set_states(self._moving.parse_update(poses, velocities, time))
+
+    @property
+    def obstacle_states(self) -> ObstacleStates:
+        """The obstacles' current poses and velocities (home and at rest until moved)."""
+        if self._moving is None:
+            return self.scene.obstacle_states(0.0)
+        return self._moving.states
+
+    def require_static(self, what: str) -> None:
+        """Refuse (:class:`~lyapunov_policy.errors.ExportError` naming ``what``) when the
+        obstacles move: the scene has motions, or :meth:`update` / :meth:`set_time` moved
+        them. For code that bakes the scene-file geometry in (the compiled control step, the
+        runtime bundle): those know static obstacles only."""
+        if self.scene.moving or self._moving is not None:
+            names = [o.name for o in self.scene.obstacles if o.motion is not None]
+            which = f"obstacles {', '.join(names)} move" if names else "obstacles were moved"
+            raise ExportError(
+                f"{what}: the policy is modulated around scene {self.scene.name!r}, whose "
+                f"{which}; {what} knows static obstacles only. Run the ModulatedPolicy itself "
+                "(with update() from perception) for moving obstacles"
+            )
+
+    @property
+    def kernel_path(self) -> str:
+        """How the geometry follows moved obstacles: ``"static"`` (never moved),
+        ``"set_displacements"`` (the kernel moves its obstacles) or ``"rebuild"`` (a new
+        kernel from the moved hulls: the fallback)."""
+        return "static" if self._moving is None else self._moving.path
 
     # -- kernels --------------------------------------------------------------------------
     @property
@@ -135,7 +210,7 @@ class ModulatedPolicy(Policy):
 
     def batch_velocity(self, x: FloatArray) -> FloatArray:
         if len(x) == 1 and self._single is not None:
-            return self._velocity_one(x)
+            return self._velocity_one(x) if self._moving is None else self._velocity_moved(x)
         return self.velocity_and_distances(x)[0]
 
     def batch_value(self, x: FloatArray) -> FloatArray:
@@ -168,8 +243,21 @@ class ModulatedPolicy(Policy):
     def _modulated(self, x: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
         sd, normals = self._distances(x)
         inv, directions = self._gamma_and_directions(x, sd)
-        bound = self.step_bound(x, sd, normals)
-        v = modulate(u, sd, normals, inv, self.settings, self._velocity_limit, directions, bound)
+        mv = self._moving
+        if mv is None or mv.still:  # the static modulation, exactly
+            bound = self.step_bound(x, sd, normals)
+            v = modulate(
+                u, sd, normals, inv, self.settings, self._velocity_limit, directions, bound
+            )
+            return v, sd
+        ov = mv.velocities(x, sd, normals)  # (B, J, d) m/s at the nearest points
+        speeds = np.einsum("bjd,bjd->bj", normals, ov)  # (B, J) approach speed along −n
+        bound = step_faces(
+            x, sd, normals, self.settings, self._lower, self._upper, self._dt, speeds
+        )
+        v = modulate(
+            u, sd, normals, inv, self.settings, self._velocity_limit, directions, bound, ov
+        )
         return v, sd
 
     def modulate(self, x: ArrayLike, velocity: ArrayLike) -> FloatArray:
@@ -237,6 +325,33 @@ class ModulatedPolicy(Policy):
         assert self._single is not None
         u0, u1 = self.policy.batch_velocity(x)[0].tolist()
         v0, v1 = self._single.velocity(float(x[0, 0]), float(x[0, 1]), u0, u1)
+        return np.array([[v0, v1]])
+
+    def _velocity_moved(self, x: FloatArray) -> FloatArray:
+        """:meth:`_velocity_one` with the obstacles moved: the plain-float twin of the
+        modulation relative to moving obstacles (:func:`~lyapunov_policy.avoidance.single.
+        velocity_moving`), on the policy's own moved kernel."""
+        mv = self._moving
+        assert mv is not None
+        if self._twin is None:
+            single = SingleModulation(
+                self.settings,
+                mv.kernel,
+                mv.references,
+                self._influence,
+                self._lower,
+                self._upper,
+                self._velocity_limit,
+                self._dt,
+            )
+            self._twin = (single, mv.twin())
+        single, motion = self._twin
+        u0, u1 = self.policy.batch_velocity(x)[0].tolist()
+        x0, x1 = float(x[0, 0]), float(x[0, 1])
+        if mv.still:
+            v0, v1 = single.velocity(x0, x1, u0, u1)
+        else:
+            v0, v1 = velocity_moving(single, motion, x0, x1, u0, u1)
         return np.array([[v0, v1]])
 
     # -- persistence --------------------------------------------------------------------------

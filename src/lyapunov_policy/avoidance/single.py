@@ -16,7 +16,12 @@ from numpy.typing import NDArray
 
 from lyapunov_policy.avoidance.matrix import MIN_ALIGNMENT, RHO_EPS, TINY
 from lyapunov_policy.avoidance.settings import ModulationSettings
-from lyapunov_policy.avoidance.step_bound import BOUND_SLACK, BOUND_SWEEPS, STEP_FLOOR
+from lyapunov_policy.avoidance.step_bound import (
+    BOUND_SLACK,
+    BOUND_SWEEPS,
+    MOVING_SWEEPS,
+    STEP_FLOOR,
+)
 from lyapunov_policy.scene.clearance import PlanarClearance
 
 #: One face of the step bound: (e = distance above the margin m, n_x, n_y, bounded).
@@ -234,3 +239,150 @@ def _bound_one(
         if on and un < -bk - slack:
             scale = min(scale, bk / -un)
     return u0 * scale, u1 * scale
+
+
+# --------------------------------------------------------------------------------------------
+# Moving obstacles: the twin of modulate(..., obstacle_velocity) and MovingObstacles.contacts
+# --------------------------------------------------------------------------------------------
+
+
+class ObstacleMotion:
+    """The moving obstacles' state for :meth:`SingleModulation.velocity_moving`, in plain floats:
+    per obstacle its moved vertices [(x, y)], pivot, linear velocity and angular velocity, the
+    robot's vertices, and the tie tolerances of
+    :class:`~lyapunov_policy.avoidance.moving.MovingObstacles` (its twin)."""
+
+    def __init__(
+        self,
+        points: NDArray,
+        counts: list[int],
+        pivots: NDArray,
+        linear: NDArray,
+        angular: NDArray,
+        robot: NDArray,
+        ties: tuple[float, float],
+    ) -> None:
+        self.points = [
+            [tuple(p) for p in pts[:n]] for pts, n in zip(points.tolist(), counts, strict=True)
+        ]
+        self.pivots = [tuple(p) for p in pivots.tolist()]
+        self.linear = [tuple(v) for v in linear.tolist()]
+        self.angular = [float(w) for w in angular[:, 0]]
+        self.robot = [tuple(p) for p in robot.tolist()]
+        self.obs_tie, self.robot_tie = ties
+
+    def velocity(
+        self, j: int, x0: float, x1: float, sd: float, nx: float, ny: float
+    ) -> tuple[float, float]:
+        """Velocity (m/s) of obstacle j's material point nearest to the robot at (x0, x1)."""
+        ox, oy, o_unique = _support_one(self.points[j], nx, ny, self.obs_tie)
+        rx, ry, r_unique = _support_one(self.robot, -nx, -ny, self.robot_tie)
+        bx, by = x0 - sd * nx + rx, x1 - sd * ny + ry
+        if o_unique:
+            cx, cy = ox, oy
+        elif r_unique:
+            cx, cy = bx, by
+        else:
+            cx, cy = 0.5 * (ox + bx), 0.5 * (oy + by)
+        (px, py), (vx, vy), w = self.pivots[j], self.linear[j], self.angular[j]
+        return vx - w * (cy - py), vy + w * (cx - px)
+
+
+def _support_one(
+    points: list[tuple[float, ...]], dx: float, dy: float, tie: float
+) -> tuple[float, float, bool]:
+    """Twin of :func:`~lyapunov_policy.avoidance.moving._support` for one direction."""
+    best = max(p[0] * dx + p[1] * dy for p in points)
+    sx = sy = 0.0
+    count = 0
+    for p in points:
+        if p[0] * dx + p[1] * dy >= best - tie:
+            sx, sy, count = sx + p[0], sy + p[1], count + 1
+    return sx / count, sy / count, count == 1
+
+
+def velocity_moving(
+    sm: SingleModulation, motion: ObstacleMotion, x0: float, x1: float, u0: float, u1: float
+) -> tuple[float, float]:
+    """The twin of the batched modulation relative to moving obstacles
+    (:func:`~lyapunov_policy.avoidance.matrix.modulate` with ``obstacle_velocity``, the
+    step bound with face speeds and the velocity limit towards the nearest obstacle's
+    velocity) for one 2D position; the guard of ``PAPER`` stays in the world frame."""
+    s = sm.settings
+    sdm, nx_l, ny_l, inv, dirs = sm._factors(x0, x1)
+    order = sorted(range(len(sdm)), key=sdm.__getitem__)
+    vel = [motion.velocity(j, x0, x1, sdm[j] + s.margin, nx_l[j], ny_l[j]) for j in range(len(sdm))]
+    speed = nominal = math.hypot(u0, u1)
+    for j in reversed(order):
+        vx, vy = vel[j]
+        w0, w1 = sm._factor_one(u0 - vx, u1 - vy, nx_l[j], ny_l[j], inv[j], sdm[j], dirs, j)
+        u0, u1 = w0 + vx, w1 + vy
+        speed = max(speed, math.hypot(u0, u1))
+    anchor = vel[order[0]] if order else (0.0, 0.0)
+    if s.escape and order and sdm[order[0]] < 0.0:
+        k, (vx, vy) = order[0], anchor
+        w0, w1 = _leave_one(u0 - vx, u1 - vy, nx_l[k], ny_l[k], s.escape_speed * nominal)
+        u0, u1 = w0 + vx, w1 + vy
+    if s.guard and len(order) > 1:
+        u0, u1 = _guard_one(u0, u1, sdm, nx_l, ny_l, inv, speed)
+    faces = sm._faces(x0, x1, sdm, nx_l, ny_l)
+    speeds = [nx * v[0] + ny * v[1] for nx, ny, v in zip(nx_l, ny_l, vel, strict=True)]
+    speeds = speeds if s.step_bound else []
+    speeds += [0.0] * (len(faces) - len(speeds))
+    if faces:
+        u0, u1 = _bound_moving_one(u0, u1, faces, speeds, s.kappa, sm.dt)
+    if s.respect_velocity_limit:
+        u0, u1 = _limit_towards_one(u0, u1, anchor, sm._vlim, faces, speeds, s.kappa, sm.dt)
+    return u0, u1
+
+
+def _bound_moving_one(
+    u0: float, u1: float, faces: list[Face], speeds: list[float], kappa: float, dt: float
+) -> tuple[float, float]:
+    """Twin of :func:`~lyapunov_policy.avoidance.step_bound.bound_step` with face speeds."""
+    b = [
+        kappa * max(e - STEP_FLOOR, 0.0) / dt - sp
+        for (e, _, _, _), sp in zip(faces, speeds, strict=True)
+    ]
+    if not any(
+        on and u0 * nx + u1 * ny < -bk for (_, nx, ny, on), bk in zip(faces, b, strict=True)
+    ):
+        return u0, u1
+    order = sorted(range(len(faces)), key=lambda k: -b[k] if faces[k][3] else math.inf)
+    for _ in range(MOVING_SWEEPS):
+        for k in order:
+            _, nx, ny, on = faces[k]
+            missing = -b[k] - (u0 * nx + u1 * ny)
+            if on and missing > 0.0:
+                u0, u1 = u0 + missing * nx, u1 + missing * ny
+    slack = BOUND_SLACK * math.hypot(u0, u1)
+    scale = 1.0
+    for (_, nx, ny, on), bk in zip(faces, b, strict=True):
+        un = u0 * nx + u1 * ny
+        if on and un < -bk - slack and bk >= 0.0:
+            scale = min(scale, bk / -un)
+    return u0 * scale, u1 * scale
+
+
+def _limit_towards_one(
+    u0: float,
+    u1: float,
+    anchor: tuple[float, float],
+    vlim: list[float],
+    faces: list[Face],
+    speeds: list[float],
+    kappa: float,
+    dt: float,
+) -> tuple[float, float]:
+    """Twin of :func:`~lyapunov_policy.avoidance.matrix._limit_towards`."""
+    if abs(u0) <= vlim[0] and abs(u1) <= vlim[1]:
+        return u0, u1
+    a0 = min(max(anchor[0], -vlim[0]), vlim[0])
+    a1 = min(max(anchor[1], -vlim[1]), vlim[1])
+    if faces:
+        a0, a1 = _bound_moving_one(a0, a1, faces, speeds, kappa, dt)
+    alpha = 1.0
+    for ui, ai, li in ((u0, a0, vlim[0]), (u1, a1, vlim[1])):
+        if abs(ui) > li:
+            alpha = min(alpha, min(max((math.copysign(li, ui) - ai) / (ui - ai), 0.0), 1.0))
+    return a0 + alpha * (u0 - a0), a1 + alpha * (u1 - a1)

@@ -24,6 +24,10 @@ STEP_FLOOR = 1e-9
 BOUND_SLACK = 1e-12
 #: Sweeps of cyclic projection in :func:`bound_step` before its final (always feasible) scaling.
 BOUND_SWEEPS = 3
+#: Sweeps with moving faces: no scaling can help there (an approaching face needs a velocity
+#: away from it), so the projections must find the intersection of the half-spaces themselves
+#: (e.g. sliding sideways between a descending obstacle and the floor).
+MOVING_SWEEPS = 30
 
 
 @dataclass(frozen=True)
@@ -34,7 +38,9 @@ class StepBound:
     upper_i − x_i for the limits), ``normals`` (B, K, d) unit normals pointing away from the
     face (towards the free side), ``bounded`` (B, K) which faces count (an obstacle the robot
     is inside does not: its modulation pushes the robot out), ``dt`` the longest step in s,
-    ``kappa`` the share of the distance one step may close.
+    ``kappa`` the share of the distance one step may close, ``speeds`` (B, K) m/s the speed
+    n_k·v_k at which each face itself moves along its normal (None: every face stands still;
+    a moving obstacle's bound holds in its frame: n·ẋ ≥ n·v − b).
     """
 
     distances: FloatArray
@@ -42,6 +48,7 @@ class StepBound:
     bounded: NDArray[np.bool_]
     dt: float
     kappa: float
+    speeds: FloatArray | None = None
 
 
 def bound_step(u: FloatArray, bound: StepBound) -> None:
@@ -58,6 +65,8 @@ def bound_step(u: FloatArray, bound: StepBound) -> None:
     """
     e, nrm, on = bound.distances, bound.normals, bound.bounded
     b = bound.kappa * np.maximum(e - STEP_FLOOR, 0.0) / bound.dt  # (B, K) m/s
+    if bound.speeds is not None:
+        b = b - bound.speeds  # the face approaches at n·v: the robot must make up for it
     un = np.einsum("bkd,bd->bk", nrm, u)  # (B, K)
     rows = np.flatnonzero(np.any(on & (un < -b), axis=1))
     if rows.size == 0:
@@ -66,7 +75,7 @@ def bound_step(u: FloatArray, bound: StepBound) -> None:
     r = np.arange(len(rows))
     order = np.argsort(np.where(act, -bb, np.inf), axis=1, kind="stable")  # tightest last
     k_faces = e.shape[1]
-    for _ in range(BOUND_SWEEPS):
+    for _ in range(BOUND_SWEEPS if bound.speeds is None else MOVING_SWEEPS):
         for rank in range(k_faces):
             k = order[:, rank]
             n = nn[r, k]  # (R, d)
@@ -75,6 +84,8 @@ def bound_step(u: FloatArray, bound: StepBound) -> None:
     un = np.einsum("bkd,bd->bk", nn, v)
     slack = BOUND_SLACK * np.sqrt(np.einsum("bd,bd->b", v, v))[:, None]
     bad = act & (un < -bb - slack)
+    if bound.speeds is not None:
+        bad &= bb >= 0.0  # scaling cannot meet a face that approaches faster than allowed
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(bad, bb / -un, np.inf)
     v *= np.minimum(ratio.min(axis=1), 1.0)[:, None]
@@ -89,18 +100,22 @@ def step_faces(
     lower: FloatArray,
     upper: FloatArray,
     dt: float,
+    obstacle_speeds: FloatArray | None = None,
 ) -> StepBound | None:
     """The faces the step bound acts on at x (B, d) (None: neither ``step_bound`` nor
     ``limits`` is on): the obstacles (distances sd − margin (B, J), normals (B, J, d),
     bounded while outside) and the 2d faces of the box [lower, upper] (always bounded, so a
-    run outside cannot go on); ``dt`` the longest step in s."""
+    run outside cannot go on); ``dt`` the longest step in s; ``obstacle_speeds`` (B, J) m/s
+    the normal speed n_j·v_j of each obstacle's nearest point (None: obstacles stand still)."""
     s = settings
-    dist, nrm, on = [], [], []
+    dist, nrm, on, speeds = [], [], [], []
     if s.step_bound and sd.shape[1]:
         e = sd - s.margin
         dist.append(e)
         nrm.append(normals)
         on.append(e >= 0.0)
+        if obstacle_speeds is not None:
+            speeds.append(obstacle_speeds)
     if s.limits:
         d = x.shape[1]
         limit_normals = np.concatenate([np.eye(d), -np.eye(d)])  # (2d, d) into the box
@@ -108,6 +123,8 @@ def step_faces(
         dist.append(e)
         nrm.append(np.broadcast_to(limit_normals, (len(x), *limit_normals.shape)))
         on.append(np.ones(e.shape, dtype=bool))
+        if obstacle_speeds is not None:
+            speeds.append(np.zeros(e.shape))
     if not dist:
         return None
     return StepBound(
@@ -116,4 +133,5 @@ def step_faces(
         np.concatenate(on, axis=1),
         dt,
         s.kappa,
+        np.concatenate(speeds, axis=1) if speeds else None,
     )

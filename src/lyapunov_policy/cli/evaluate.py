@@ -25,7 +25,8 @@ from lyapunov_policy.cli._types import seed as _seed
 from lyapunov_policy.cli._types import workers as _workers
 from lyapunov_policy.cli.rollout import EXIT_FAILED, EXIT_HELP, add_scene_mismatch, failure_line
 
-#: Most refinement rounds and certificate splits ``reproduce --guarantees`` accepts.
+#: Most refinement rounds (``--refine-rounds``, ``--repair-rounds``) and certificate splits
+#: ``reproduce`` accepts.
 MAX_ROUNDS = 1000
 MAX_DEPTH = 12
 
@@ -92,26 +93,45 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         "methods": methods,
         "modulation": modulation_overrides(args),
     }
+    if scene.moving:  # moving obstacles: train on the static part, run among the moving ones
+        from lyapunov_policy.experiments.moving import MovingSettings, reproduce_moving
+
+        moving = reproduce_moving(
+            scene,
+            args.outdir,
+            force=args.force,
+            progress=not args.quiet,
+            settings=MovingSettings(modulation=common.pop("modulation")),
+            **{k: v for k, v in common.items() if k not in ("force", "progress")},
+        )
+        print(f"report: {moving['files'][1]}")
+        summarize(args, {"scene": scene.name, "outdir": str(args.outdir), **moving})
+        return 0
     if scene.dimension == 3:  # the arm experiment (Meca500): trajopt in joint space, simulation
         from lyapunov_policy.experiments.reproduce_arm import reproduce_arm
 
-        if args.guarantees:
-            raise LyapunovPolicyError(
-                f"--guarantees (refinement and certificate) is for 2D scenes; {scene.name!r} is 3D"
-            )
+        robot = None
+        if args.robot is not None:  # a URDF in place of the scene's arm (or the Meca500)
+            from lyapunov_policy.arm.from_scene import robot_from_scene
+
+            robot = robot_from_scene(scene, args.robot)
         arm = reproduce_arm(
             scene,
             args.outdir,
             **common,
+            robot=robot,
             demos=args.demos,
             random_starts=args.random_starts,
             mse_from=tuple(args.mse_from),
+            guarantees=args.guarantees,
         )
         print(f"report: {arm.outdir / 'report.md'}")
         _summarize_reproduce(args, arm)
         return 0
-    if args.demos is not None or args.mse_from:
-        raise LyapunovPolicyError("--demos and --mse-from are options of the 3D arm experiment")
+    if args.demos is not None or args.mse_from or args.robot is not None:
+        raise LyapunovPolicyError(
+            "--demos, --mse-from and --robot are options of the 3D arm experiment"
+        )
     result = reproduce(
         scene,
         args.outdir,
@@ -119,6 +139,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         guarantees=args.guarantees,
         refine={} if args.refine_rounds is None else {"rounds": args.refine_rounds},
         certify={} if args.certify_depth is None else {"depth": args.certify_depth},
+        repair_rounds=args.repair_rounds,
     )
     print(f"report: {result.outdir / 'report.md'}")
     _summarize_reproduce(args, result)
@@ -221,6 +242,14 @@ def _register_reproduce(sub: Subparsers) -> None:
         help="with --guarantees (default 6)",
     )
     r.add_argument(
+        "--repair-rounds",
+        type=bounded_int(0, MAX_ROUNDS),
+        default=3,
+        help="2D scenes: after training, search for stuck runs and minima of V and repair them "
+        "by new demonstrations and retraining, at most this many rounds (default 3; 0: off; "
+        "skipped with --guarantees)",
+    )
+    r.add_argument(
         "--demos",
         type=_positive_int,
         default=None,
@@ -241,6 +270,13 @@ def _register_reproduce(sub: Subparsers) -> None:
         metavar="OUTDIR",
         help="3D arm scenes: other reproduce output directories whose unit-vector MSE joins the "
         "box plot (e.g. the hallway and cross runs)",
+    )
+    r.add_argument(
+        "--robot",
+        default=None,
+        metavar="URDF",
+        help="3D arm scenes: the arm's URDF file (or pybullet_data:REL), in place of the "
+        "scene's [robot] urdf (default: the scene's arm, else the Meca500)",
     )
     add_avoidance_arguments(r, "the +avoid variants")
     r.set_defaults(func=_cmd_reproduce)

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +18,7 @@ from lyapunov_policy.cli._conventions import (
     summarize,
 )
 from lyapunov_policy.cli._outputs import check_outputs
-from lyapunov_policy.cli._types import bounded_int
+from lyapunov_policy.cli._types import bounded_int, finite_positive_float
 from lyapunov_policy.cli._types import epochs as _epochs
 from lyapunov_policy.cli._types import positive as _positive
 from lyapunov_policy.cli._types import seconds as _seconds
@@ -29,6 +31,8 @@ from lyapunov_policy.limits import MAX_GRID_POINTS
 EXIT_FOUND = 1
 #: ``certify.BOUNDS``, spelled out so that building the parser does not import torch.
 CERTIFY_BOUNDS = ("taylor", "interval")
+#: ``certify.LINEAR_MODES``, spelled out for the same reason.
+CERTIFY_LINEAR = ("fallback", "always", "off")
 #: Most splits of ``certify --depth`` (4^depth cells per base cell in 2D, 8^depth in 3D) and
 #: of ``--boundary-depth``; most refinement rounds.
 MAX_DEPTH = 12
@@ -36,6 +40,12 @@ MAX_BOUNDARY_DEPTH = 8
 MAX_ROUNDS = 1000
 #: Most adversarial rollouts of one falsification.
 MAX_ROLLOUTS = 1_000_000
+#: ``certify``'s run directory inside ``--outdir`` unless ``--run-dir`` says otherwise.
+RUN_DIR = "certify_run"
+#: Most cells ``certify --max-cells`` accepts, and most GB of ``--max-memory``.
+MAX_CELLS = 10**9
+MAX_CELL_BATCH = 1_000_000
+MAX_MEMORY_GB = 1024.0
 
 
 def _load(model: str, scene_name: str, mismatch: str = "error") -> tuple[Any, Any]:
@@ -104,17 +114,48 @@ def _cmd_certify(args: argparse.Namespace) -> int:
     from lyapunov_policy.guarantees.certify import certify
     from lyapunov_policy.plotting.certificate import plot_certificate
 
-    check_outputs([("--outdir", args.outdir, "directory")], [args.model, args.scene])
-    policy, scene = _load(args.model, args.scene, args.scene_mismatch)
-    cert = certify(
-        policy,
-        scene,
-        depth=args.depth,
-        boundary_depth=args.boundary_depth,
-        cell_size=args.cell_size,
-        bound=args.bound,
-        progress=not args.quiet,
+    check_outputs(
+        [("--outdir", args.outdir, "directory"), ("--run-dir", args.run_dir, "directory")],
+        [args.model, args.scene],
     )
+    policy, scene = _load(args.model, args.scene, args.scene_mismatch)
+    out = Path(args.outdir)
+    run_dir = Path(args.run_dir) if args.run_dir else out / RUN_DIR
+    resumed = (run_dir / "run.json").exists()
+    if resumed:
+        print(f"resuming the certificate run in {run_dir}")
+    overrides = {
+        k: v
+        for k, v in (
+            ("max_cells", args.max_cells),
+            ("time_budget", args.time_budget),
+            ("max_memory_gb", args.max_memory),
+            ("cell_batch", args.cell_batch),
+        )
+        if v is not None
+    }
+    try:
+        cert = certify(
+            policy,
+            scene,
+            depth=args.depth,
+            boundary_depth=args.boundary_depth,
+            cell_size=args.cell_size,
+            bound=args.bound,
+            linear=args.linear,
+            progress=not args.quiet,
+            run_dir=run_dir,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            **overrides,
+        )
+    except KeyboardInterrupt:
+        print(
+            f"certify interrupted: the decided cells are kept in {run_dir}; run the same "
+            "command again to resume (no certificate was written)",
+            file=sys.stderr,
+        )
+        raise
     summary = cert.summary()
     counts = explain_counts("certificate", summary["counts"])
     print(
@@ -124,14 +165,16 @@ def _cmd_certify(args: argparse.Namespace) -> int:
         f"{100 * summary['region_of_attraction_fraction']:.2f}% of the free area), "
         f"rho_sublevel {cert.rho_sublevel:.6g}; leaves: {counts}; {cert.elapsed:.1f} s"
     )
-    out = Path(args.outdir)
     out.mkdir(parents=True, exist_ok=True)
     cert.save(out / "certificate.json")
     if scene.dimension == 2:
         plot_certificate(cert, scene, policy, path=str(out / "certificate.png"))
     with atomic_path(out / "certificate_summary.json") as tmp:
         tmp.write_text(json.dumps(summary, indent=1), encoding="utf-8")
-    print(f"wrote {out}/certificate.json, certificate_summary.json and certificate.png")
+    if not args.keep_run:
+        shutil.rmtree(run_dir, ignore_errors=True)
+    figure = " and certificate.png" if scene.dimension == 2 else ""
+    print(f"wrote {out}/certificate.json, certificate_summary.json{figure}")
     summarize(args, {"scene": scene.name, "outdir": str(out), **summary})
     return 0
 
@@ -214,21 +257,7 @@ def _falsify_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
 
 
-def register(sub: Any) -> None:
-    from lyapunov_policy.guarantees.falsify import KINDS
-
-    p = sub.add_parser(
-        "falsify",
-        help="search the free workspace for counterexamples to stability",
-        description="Dense grid plus adversarial search for V <= 0, critical points of V, "
-        "violations of V(x + dt·π(x)) <= (1 − ε)V(x), and modulated rollouts that get stuck, "
-        f"leave the limits or collide. Exit status {EXIT_FOUND} when any is found.",
-    )
-    _common(p)
-    _falsify_options(p)
-    p.add_argument("-o", "--output", help="write the counterexamples here (.json)")
-    p.set_defaults(func=_cmd_falsify)
-
+def _certify_parser(sub: Any) -> None:
     p = sub.add_parser(
         "certify",
         help="prove V > 0 and the discrete decrease on cells of the free workspace",
@@ -252,7 +281,63 @@ def register(sub: Any) -> None:
         help="cell bounds: second-order Taylor forms (default) or first-order intervals",
     )
     p.add_argument("--cell-size", type=_positive(float), help="base cell side, m")
+    p.add_argument(
+        "--linear",
+        choices=CERTIFY_LINEAR,
+        help="linear relaxations of the tanh layers: on the cells the other bounds leave open "
+        "(fallback), on every cell (always) or not at all (off); default: always in 3D, off "
+        "in 2D",
+    )
+    p.add_argument(
+        "--max-memory",
+        type=finite_positive_float(MAX_MEMORY_GB),
+        metavar="GB",
+        help="refuse a run whose estimated peak memory is larger (default 4)",
+    )
+    p.add_argument(
+        "--max-cells", type=bounded_int(1, MAX_CELLS), help="most cells evaluated (default 2e6)"
+    )
+    p.add_argument("--time-budget", type=_seconds, help="s; no further split once spent")
+    p.add_argument(
+        "--cell-batch",
+        type=bounded_int(1, MAX_CELL_BATCH),
+        help="cells decided at once (default 4096; the unit of work and of resuming)",
+    )
+    p.add_argument(
+        "--run-dir",
+        metavar="DIR",
+        help=f"where the decided cells are streamed (default OUTDIR/{RUN_DIR}); an interrupted "
+        "run resumes from it when the same command runs again",
+    )
+    p.add_argument(
+        "--keep-run", action="store_true", help="keep the run directory after the certificate"
+    )
+    p.add_argument(
+        "--workers",
+        type=bounded_int(1, 1024),
+        default=1,
+        help="processes of a local Dask cluster started for the run (default 1: this process)",
+    )
+    p.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://host:8786")
     p.set_defaults(func=_cmd_certify)
+
+
+def register(sub: Any) -> None:
+    from lyapunov_policy.guarantees.falsify import KINDS
+
+    p = sub.add_parser(
+        "falsify",
+        help="search the free workspace for counterexamples to stability",
+        description="Dense grid plus adversarial search for V <= 0, critical points of V, "
+        "violations of V(x + dt·π(x)) <= (1 − ε)V(x), and modulated rollouts that get stuck, "
+        f"leave the limits or collide. Exit status {EXIT_FOUND} when any is found.",
+    )
+    _common(p)
+    _falsify_options(p)
+    p.add_argument("-o", "--output", help="write the counterexamples here (.json)")
+    p.set_defaults(func=_cmd_falsify)
+
+    _certify_parser(sub)
 
     p = sub.add_parser(
         "refine",

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
+from typing import Any, Literal
 
 from lyapunov_policy.cli._conventions import (
     add_avoidance_arguments,
@@ -65,6 +65,19 @@ def register(sub: Any) -> None:
         action="store_true",
         help="keep only per-run summaries, not the trajectories (much smaller file)",
     )
+    p.add_argument(
+        "--start-time",
+        type=bounded_float(0.0, 1e6),
+        default=0.0,
+        help="moving obstacles: the time of the first step, s (default 0); the starts are those "
+        "free then",
+    )
+    p.add_argument(
+        "--animation",
+        default=None,
+        help="also write an animation of (up to 30) runs over the scene, moving obstacles "
+        "included (.gif or .mp4, by suffix; needs the trajectories: not with --summary-only)",
+    )
     p.add_argument("-o", "--output", required=True, help="rollouts file to write (.npz)")
     p.set_defaults(func=_cmd_rollout)
 
@@ -80,6 +93,12 @@ def register(sub: Any) -> None:
         type=bounded_int(8, MAX_RESOLUTION),
         default=150,
         help="grid cells along x (default 150)",
+    )
+    q.add_argument(
+        "--time",
+        type=bounded_float(0.0, 1e6),
+        default=None,
+        help="moving obstacles: draw the field at this time, s (default 0)",
     )
     q.add_argument(
         "-o", "--output", required=True, help="figure to write (.pdf, .svg or .png, by suffix)"
@@ -150,9 +169,20 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any]:
 def _cmd_rollout(args: argparse.Namespace) -> int:
     from lyapunov_policy.evaluation.rollout import rollout
 
-    check_outputs([("--output", args.output, "file")], [args.model, args.scene])
+    outputs: list[tuple[str, str | None, Literal["file", "directory"]]] = [
+        ("--output", args.output, "file")
+    ]
+    if args.animation is not None:
+        from lyapunov_policy.arm.render import check_animation_path
+
+        if args.summary_only:
+            raise ModelFileError("--animation needs the trajectories: drop --summary-only")
+        check_animation_path(args.animation)
+        outputs.append(("--animation", args.animation, "file"))
+    check_outputs(outputs, [args.model, args.scene])
     policy, scene = _load(args)
-    starts = scene.valid_starts() if args.starts == "grid" else scene.dense_starts()
+    at_start = scene.at(args.start_time)  # moving obstacles: starts free at the first step
+    starts = at_start.valid_starts() if args.starts == "grid" else at_start.dense_starts()
     result = rollout(
         policy,
         scene,
@@ -161,8 +191,14 @@ def _cmd_rollout(args: argparse.Namespace) -> int:
         steps=args.steps,
         tolerance=args.tolerance,
         record=not args.summary_only,
+        start_time=args.start_time,
     )
     result.save(args.output)
+    if args.animation is not None:
+        from lyapunov_policy.plotting.animation import animate_rollouts
+
+        animate_rollouts(scene, result, args.animation)
+        print(f"  wrote {args.animation}")
     s = result.summary()
     print(
         f"rollout {scene.name!r} ({policy.kind}): {s['runs']} starts ({STARTS[args.starts]}), "
@@ -211,7 +247,7 @@ def _cmd_plot_field(args: argparse.Namespace) -> int:
         raise ModelFileError(f"plot-field draws 2D scenes; {scene.name!r} is 3D")
     runs = load_rollouts(args.rollouts) if args.rollouts else None
     fig, ax = new_figure(scene, size=6.0)
-    plot_field(policy, scene, ax=ax, rollouts=runs, resolution=args.resolution)
+    plot_field(policy, scene, ax=ax, rollouts=runs, resolution=args.resolution, time=args.time)
     save_figure(fig, args.output, dpi=args.dpi)
     print(f"wrote {args.output}")
     summarize(args, {"scene": scene.name, "kind": policy.kind, "output": str(args.output)})

@@ -12,6 +12,13 @@ interior via point (``"via_points"``) and obstacle ``C_j = O_j ⊕ (−R)``:
 
     ‖a‖² ≤ 1,   a·x[n] − b ≥ d_safe,   a·x[n+1] − b ≥ d_safe,   a·c − b ≤ 0  ∀ vertices c of C_j.
 
+A rounded C-space obstacle ``C_j = core_j ⊕ B(r_j)`` (circles, capsules, spheres) enters through
+its support function: ``a·c + r_j‖a‖ − b ≤ 0`` for the core's vertices c, which is the exact
+condition that the half-space ``a·y ≤ b`` contains C_j (``‖a‖`` is smoothed as
+``sqrt(‖a‖² + 1e-16)``, which only makes it stricter, by ≤ 1e-8·r_j). An exact ellipse
+``E = {c + A z : ‖z‖ ≤ 1}`` adds its support function ``c·a + sqrt(‖Aᵀa‖² + 1e-16)`` to the
+rows of ``C_j = E ⊕ (−R)`` (one row per robot core vertex), again exact up to that smoothing.
+
 Why the squared steps, and the proof that these constraints keep the whole segment clear and
 lose no feasible path: :see docs/trajopt.md.
 """
@@ -39,6 +46,9 @@ from lyapunov_policy.errors import StartError, TrajOptError
 from lyapunov_policy.scene.scene import Scene
 
 FloatArray = NDArray[np.float64]
+
+#: Smoothing of ‖a‖ in the rounded support rows: sqrt(‖a‖² + eps) (m², dimensionless a).
+_NORM_EPS = 1e-16
 
 
 def check_start(scene: Scene, start: ArrayLike) -> FloatArray:
@@ -74,9 +84,15 @@ class Planner:
         self.N = int(s.via_points or scene.demonstrations.via_points)
         self.d = scene.dimension
         self.graph = GridGraph(scene, s.graph_step)
-        self.c_vertices = (
-            [c.vertices for c in scene.clearance.minkowski] if scene.clearance is not None else []
-        )
+        kernel = scene.clearance
+        # The exact C-space obstacles: core vertices and radii (0 for a polytope pair).
+        self.c_vertices = kernel.cores if kernel is not None else []
+        self.c_radii = [float(r) for r in kernel.radii] if kernel is not None else []
+        # Exact ellipses: C_j = E ⊕ conv(points) ⊕ B(r), support c·a + ‖Aᵀa‖ + max p·a + r‖a‖.
+        self.c_ellipses = kernel.ellipse_terms if kernel is not None else []
+        for j, t in enumerate(self.c_ellipses):
+            if t is not None:
+                self.c_vertices[j], self.c_radii[j] = t.points, float(t.radius)
         self._J = len(self.c_vertices)
         self._n_h = self.N if self.settings.formulation == "segment" else self.N - 1
         self._n_x = (self.N - 1) * self.d
@@ -186,7 +202,15 @@ class Planner:
                     elif e == N:
                         goal_rows.append(row)
                     row += 1
-                g.append(ca.mtimes(verts, a) - b)
+                support = ca.mtimes(verts, a) - b
+                if self.c_radii[j] > 0.0:
+                    support = support + self.c_radii[j] * ca.sqrt(ca.sumsqr(a) + _NORM_EPS)
+                ell = self.c_ellipses[j]
+                if ell is not None:  # the ellipse's support c·a + ‖Aᵀa‖ (smoothed: stricter)
+                    at_a = ca.mtimes(ca.DM(ell.matrix.T), a)
+                    support = support + ca.dot(ca.DM(ell.centre), a)
+                    support = support + ca.sqrt(ca.sumsqr(at_a) + _NORM_EPS)
+                g.append(support)
                 lbg.extend([-np.inf] * verts.shape[0])
                 ubg.extend([0.0] * verts.shape[0])
                 row += verts.shape[0]
@@ -229,6 +253,13 @@ class Planner:
         b = np.stack(
             [np.max(a[:, j] @ self.c_vertices[j].T, axis=1) for j in range(self._J)], axis=1
         )
+        for j, r in enumerate(self.c_radii):
+            if r > 0.0:  # the support function of core ⊕ B(r)
+                b[:, j] += r * np.sqrt(np.einsum("nd,nd->n", a[:, j], a[:, j]) + _NORM_EPS)
+        for j, ell in enumerate(self.c_ellipses):
+            if ell is not None:  # the support function of the ellipse
+                w = a[:, j] @ ell.matrix
+                b[:, j] += a[:, j] @ ell.centre + np.sqrt(np.einsum("nd,nd->n", w, w) + _NORM_EPS)
         return a, b
 
     def plan(self, start: ArrayLike, dt: float | None = None) -> TrajOptResult:

@@ -28,6 +28,7 @@ from typing import Any, Literal
 import numpy as np
 
 from lyapunov_policy._version import __version__
+from lyapunov_policy.avoidance.modulation import ModulatedPolicy
 from lyapunov_policy.errors import ModelFileError
 from lyapunov_policy.files import atomic_path
 from lyapunov_policy.policy import FloatArray, Policy, check_file_header, policy_from_state
@@ -44,7 +45,11 @@ def write_bundle(
     dtype: str = "float64",
 ) -> Path:
     """Write the runtime bundle of ``policy`` to ``path`` (``fmt`` "npz" or "safetensors",
-    arrays in ``dtype``), atomically; returns the path."""
+    arrays in ``dtype``), atomically; returns the path. A policy modulated around moving
+    obstacles raises :class:`~lyapunov_policy.errors.ExportError` (the bundle holds the
+    scene-file geometry only)."""
+    if isinstance(policy, ModulatedPolicy):
+        policy.require_static("a runtime bundle")
     tensors, config = policy.inference_state()
     return write_bundle_state(policy.kind, tensors, config, path, fmt, dtype)
 

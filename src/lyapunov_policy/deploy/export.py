@@ -145,6 +145,13 @@ def write_onnx(
         raise ExportError(
             f"no ONNX graph for policy kind {policy.kind!r} (exportable: {', '.join(GRAPH_KINDS)})"
         )
+    if getattr(getattr(policy, "speed", None), "learned", None) is not None:
+        # The graph's speed law is max_speed · min(1, r / R); the learned factor is not in it.
+        raise ExportError(
+            f"the {policy.kind} model has a learned speed (speed.learned), which the ONNX graph "
+            "does not implement yet; export a runtime bundle (--format npz or safetensors), "
+            "which evaluates it exactly"
+        )
     b = GraphBuilder(np.dtype(dtype), opset)
     elem = TensorProto.DOUBLE if dtype == "float64" else TensorProto.FLOAT
     d = policy.dimension

@@ -119,6 +119,8 @@ class ControlStep:
         if self._net is not None:
             assert isinstance(inner, LyapunovPolicy)
             sp = inner.speed
+            if sp.learned is not None:  # no compiled twin of σ(x): the library's own path
+                self.compiled = False
             self._max_speed, self._taper = sp.max_speed, sp.taper_radius
             lim = sp.velocity_limit
             self._vlim_nominal = np.zeros(0) if lim is None else np.asarray(lim, dtype=float)
@@ -135,6 +137,7 @@ class ControlStep:
         self(np.asarray(policy.goal, dtype=np.float64) + 0.01)  # warm-up (compiles once)
 
     def _setup_modulation(self, mp: ModulatedPolicy) -> None:
+        mp.require_static("the compiled control step (ControlStep)")  # the tables are baked in
         s, scene, d = mp.settings, mp.scene, self.dimension
         influence = mp.influence
         values = {
@@ -163,7 +166,14 @@ class ControlStep:
         self._work = np.zeros((n_obs + 2 * d + 8) * (d + 3) + n_obs * (d + 2))
         self._order = np.zeros(n_obs + 2 * d, dtype=np.int64)
         kernel = clearance_kernel(scene)
+        if any(t is not None for t in getattr(kernel, "ellipse_terms", ())):
+            # Exact ellipses have no compiled twin (its tables hold polygons): the library's
+            # own exact NumPy path runs the step.
+            self.compiled = False
         self._features: dict[str, FloatArray] | None = None
+        # Rounded shapes: the compiled tables describe the cores; subtract the radii.
+        radii = getattr(kernel, "radii", None)
+        self._radii = radii if radii is not None and radii.any() else None
         if isinstance(kernel, PlanarClearance):
             self._planar = kernel.facet_table()
         elif isinstance(kernel, TranslationalClearance):
@@ -222,6 +232,8 @@ class ControlStep:
                 self._sd,
                 self._normals,
             )
+        if self._radii is not None:
+            self._sd -= self._radii
 
 
 class FastLyapunov:

@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from lyapunov_policy.arm.ik import IKSettings
+from lyapunov_policy.arm.ik import IKSettings, holds_orientation
 from lyapunov_policy.arm.robot import RobotModel
 from lyapunov_policy.deploy.fast_jit import jit
 
@@ -279,8 +279,9 @@ class FastIK:
 
     @staticmethod
     def supports(robot: RobotModel, settings: IKSettings) -> bool:
+        # The compiled kernel holds the tilt (free-yaw IK): only for arms that hold orientation.
         free = robot.free_yaw if settings.free_yaw is None else settings.free_yaw
-        return bool(free and settings.orientation)
+        return bool(free and holds_orientation(robot, settings))
 
     def payload_position(self, q: FloatArray) -> FloatArray:
         """The payload centre (3,) m at joints q (n,) rad (a new array)."""

@@ -111,7 +111,9 @@ def dense_check(
 
     ``policy`` is wrapped in :class:`~lyapunov_policy.avoidance.modulation.ModulatedPolicy` with the
     ``modulation`` settings unless it already is one (then ``modulation`` must be empty).
-    ``steps`` defaults to the scene's; dt and the tolerance are the scene's.
+    ``steps`` defaults to the scene's; dt and the tolerance are the scene's. In a scene with
+    moving obstacles the starts are those free at t = 0 and collisions are judged at every
+    step against the obstacles' poses then (:func:`~lyapunov_policy.evaluation.rollout.rollout`).
     """
     if isinstance(policy, ModulatedPolicy):
         if modulation:
@@ -119,8 +121,9 @@ def dense_check(
         modulated = policy
     else:
         modulated = ModulatedPolicy(policy, scene, **dict(modulation or {}))
-    step = dense_grid_step(scene, n_min)
-    starts = scene.valid_starts(step)
+    at_start = scene.at(0.0)  # moving obstacles: the starts are free at t = 0
+    step = dense_grid_step(at_start, n_min)
+    starts = at_start.valid_starts(step)
     t0 = time.perf_counter()
     ro = rollout(modulated, scene, starts, steps=steps, record=False, track_value=False)
     wall = time.perf_counter() - t0

@@ -239,6 +239,9 @@ def evaluate(
     (see :class:`~lyapunov_policy.avoidance.modulation.ModulationSettings`), use it as it is
     (False), or
     None: as given (a ModulatedPolicy counts as avoiding).
+
+    A scene with moving obstacles is evaluated in time: the grid starts are those free at
+    t = 0, and every rollout judges collisions at each step against the obstacles' poses then.
     """
     s = build_settings(EvaluateSettings, settings, **overrides)
     check_scene(policy, scene, allow_mismatch=allow_scene_mismatch)
@@ -252,7 +255,8 @@ def evaluate(
     dt = s.dt or scene.evaluation.dt
     steps = s.steps or scene.evaluation.steps
     tol = s.tolerance or scene.evaluation.tolerance
-    grid = scene.valid_starts(s.dense_step) if s.dense_step else scene.dense_starts()
+    at_start = scene.at(0.0)  # moving obstacles: grid starts free at t = 0
+    grid = at_start.valid_starts(s.dense_step) if s.dense_step else at_start.dense_starts()
     if s.max_grid_starts is not None and len(grid) > s.max_grid_starts:
         rng = np.random.default_rng(s.seed)
         grid = grid[np.sort(rng.choice(len(grid), s.max_grid_starts, replace=False))]

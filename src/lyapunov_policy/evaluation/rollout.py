@@ -24,6 +24,7 @@ from lyapunov_policy.avoidance.modulation import (
     ModulatedPolicy,
     clearance_kernel,
 )
+from lyapunov_policy.avoidance.moving import MovingObstacles
 from lyapunov_policy.errors import DatasetError, SceneMismatchError
 from lyapunov_policy.files import atomic_path
 from lyapunov_policy.policy import Policy
@@ -181,6 +182,7 @@ def rollout(
     tolerance: float | None = None,
     record: bool = True,
     track_value: bool = True,
+    start_time: float = 0.0,
 ) -> Rollouts:
     """Integrate ``policy`` from every start (B, d) with explicit Euler, all at once.
 
@@ -192,21 +194,38 @@ def rollout(
     per-run summaries are kept (memory O(B) instead of O(B·T)). With ``track_value=False`` V
     is not evaluated (``values`` is None, ``max_value_increase`` NaN): a policy whose V costs
     a second network pass then runs up to twice as fast. Bad arguments raise ``ValueError``.
+
+    In a scene with moving obstacles (``scene.moving``) step k happens at time
+    ``start_time + k·dt`` (s): every obstacle is at its pose then (for the modulation of a
+    :class:`ModulatedPolicy` on the scene, which is put back as it was afterwards, and for the
+    collision bookkeeping), so collisions are judged at every step against the obstacles'
+    poses at that time (``docs/modulation.md#moving-obstacles``).
     """
     x, dt, steps, tol = _checked(policy, scene, starts, dt, steps, tolerance)
+    if not np.isfinite(start_time):
+        raise ValueError(f"rollout: start_time must be finite, got {start_time}")
     t0 = time.perf_counter()
     run = _Run(policy, scene, x, dt, steps, tol, record, track_value)
-    evaluate = _evaluator(policy, scene, track_value)
+    clock = _Clock(policy, scene, float(start_time), dt)
+    evaluate = _evaluator(policy, scene, track_value, clock)
     active = np.flatnonzero(run.reached_step < 0)
     k = 0
-    for k in range(steps):
-        if active.size == 0:
-            break
-        active = run.step(k, active, evaluate)
-    else:
-        k = steps
-    run.finish(k)
-    return run.result(starts, policy, scene, time.perf_counter() - t0)
+    try:
+        for k in range(steps):
+            if active.size == 0:
+                break
+            clock.set(k)
+            active = run.step(k, active, evaluate)
+        else:
+            k = steps
+        clock.set(k)
+        run.finish(k, clock.distances)
+    finally:
+        clock.restore()
+    out = run.result(starts, policy, scene, time.perf_counter() - t0)
+    if scene.moving:
+        out.info.update(moving=True, start_time=float(start_time))
+    return out
 
 
 def _checked(
@@ -315,7 +334,7 @@ class _Run:
             self.vel[k, active] = va
         return active[~(hit | bad)]
 
-    def finish(self, k: int) -> None:
+    def finish(self, k: int, distances: Callable[[FloatArray], Any] | None = None) -> None:
         """After the last step ``k``: fill the trajectories and add the final positions."""
         x = self.x
         if self.traj is not None and k < self.steps:
@@ -331,7 +350,8 @@ class _Run:
             later = np.arange(self.steps + 1)[:, None] > self.last_eval[None, :]  # (T+1, B)
             self.vals[later] = np.broadcast_to(final_value, self.vals.shape)[later]
         if self.n_obs:
-            self.min_sd = np.minimum(self.min_sd, self.distances(x)[0])
+            query = self.distances if distances is None else distances
+            self.min_sd = np.minimum(self.min_sd, query(x)[0])
 
     def result(self, starts: ArrayLike, policy: Policy, scene: Scene, wall_time: float) -> Rollouts:
         """The :class:`Rollouts` (trajectories batch first)."""
@@ -359,17 +379,60 @@ class _Run:
         )
 
 
-def _evaluator(policy: Policy, scene: Scene, track_value: bool) -> Evaluator:
+class _Clock:
+    """Time in a rollout of a scene with moving obstacles: :meth:`set` puts the obstacles
+    (of a :class:`ModulatedPolicy` on the scene, and of the bookkeeping's own kernel) at
+    their poses of step k; :meth:`restore` gives the policy back its state from before. In a
+    static scene everything here does nothing."""
+
+    def __init__(self, policy: Policy, scene: Scene, start_time: float, dt: float) -> None:
+        self.scene, self.start_time, self.dt = scene, start_time, dt
+        self.moving = scene.moving
+        self.policy = (
+            policy
+            if self.moving and isinstance(policy, ModulatedPolicy) and _same_scene(policy, scene)
+            else None
+        )
+        self.saved = None if self.policy is None else self.policy.obstacle_states
+        self.tracker: MovingObstacles | None = None
+        if self.moving and self.policy is None:
+            self.tracker = MovingObstacles(scene, scene.pivots)
+        self.distances: Callable[[FloatArray], Any] | None = None
+
+    def set(self, k: int) -> None:
+        if not self.moving:
+            return
+        states = self.scene.obstacle_states(self.start_time + k * self.dt)
+        if self.policy is not None:
+            self.policy.set_states(states)
+            self.distances = self.policy.distances
+        else:
+            assert self.tracker is not None
+            self.tracker.apply(states)
+            self.distances = self.tracker.kernel
+
+    def restore(self) -> None:
+        if self.policy is not None and self.saved is not None:
+            self.policy.set_states(self.saved)
+
+
+def _same_scene(policy: ModulatedPolicy, scene: Scene) -> bool:
+    """The policy is modulated around the same geometry (the same object or TOML text)."""
+    return policy.scene is scene or (bool(scene.source) and policy.scene.source == scene.source)
+
+
+def _evaluator(
+    policy: Policy, scene: Scene, track_value: bool, clock: _Clock | None = None
+) -> Evaluator:
     """x (B, d) -> (velocities (B, d), V (B,) or NaN, signed distances (B, n_obs)) for a step.
 
     A :class:`ModulatedPolicy` on the same scene (the same object or the same TOML text)
     already computes the distances; a policy with ``batch_velocity_and_value`` gives both in one
     pass (see :meth:`~lyapunov_policy.policy.Policy.batch_velocity_and_value`).
     """
-    shared = isinstance(policy, ModulatedPolicy) and (
-        policy.scene is scene or (bool(scene.source) and policy.scene.source == scene.source)
-    )  # the same geometry: the policy's own distance query serves the bookkeeping
-    distances = clearance_kernel(scene)
+    shared = isinstance(policy, ModulatedPolicy) and _same_scene(policy, scene)
+    # the same geometry: the policy's own distance query serves the bookkeeping
+    static_distances = clearance_kernel(scene)
 
     def evaluate(x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         if shared:
@@ -382,7 +445,10 @@ def _evaluator(policy: Policy, scene: Scene, track_value: bool) -> Evaluator:
             v, value = policy.batch_velocity_and_value(x)
         else:
             v, value = policy.batch_velocity(x), np.full(len(x), np.nan)
-        return v, value, distances(x)[0]
+        moving = clock is not None and clock.distances is not None
+        query = clock.distances if moving else static_distances  # type: ignore[union-attr]
+        assert query is not None
+        return v, value, query(x)[0]
 
     return evaluate
 

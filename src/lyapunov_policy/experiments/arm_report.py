@@ -11,10 +11,11 @@ from __future__ import annotations
 from string import Template
 from typing import Any
 
+from lyapunov_policy.experiments.report import GUARANTEES, guarantees_data
 from lyapunov_policy.scene.scene import Scene
 
 ARM_REPORT = Template(
-    "# $name: Meca500 experiment ($robot)\n"
+    "# $name: arm experiment ($robot, $joints joints)\n"
     "\n"
     "$date · lyapunov-policy $version · $machine · total $total_min min\n"
     "\n"
@@ -37,6 +38,7 @@ ARM_REPORT = Template(
     "Lyapunov conditions (val. pairs) | median unit MSE |\n"
     "|---|---|---|---|---|---|\n"
     "$task_rows"
+    "$guarantees"
     "\n"
     "## Simulation ($backend, contacts of the payload and every link)\n"
     "\n"
@@ -92,6 +94,7 @@ def arm_report_data(scene: Scene, metrics: dict[str, Any], files: list[str]) -> 
     return {
         "name": scene.name,
         "robot": metrics["robot"],
+        "joints": metrics.get("joints", "?"),  # (metrics written before it was recorded)
         "date": metrics["date"],
         "version": metrics["library_version"],
         "machine": metrics["machine"],
@@ -131,9 +134,27 @@ def arm_report_data(scene: Scene, metrics: dict[str, Any], files: list[str]) -> 
         )
         or "–",
         "rendering": metrics["rendering"],
+        "guarantees": _guarantees(metrics.get("guarantees")),
         "wall_rows": _lines(f"| {k.removesuffix('_s')} | {v:.1f} |" for k, v in times.items()),
         "files": _lines(f"- `{f}`" for f in files),
     }
+
+
+def _guarantees(g: dict[str, Any] | None) -> str:
+    """The guarantees section (refinement and certificate in task space, as in 2D) and where
+    the training starts lie, or "" without ``--guarantees``."""
+    if g is None:
+        return ""
+    text = GUARANTEES.substitute(guarantees_data(g))
+    region = g["certificate"].get("start_region")
+    if region:
+        text += (
+            f"\nTraining starts in the certified region {{V < ρ}}: {region['in_region']} of "
+            f"{region['starts']}; in {{V < ρ_free}} (every free cell below it certified): "
+            f"{region['in_free_sublevel']} of {region['starts']} (largest V at a start "
+            f"{region['max_value']:.4g}; ρ {region['rho']}, ρ_free {region['rho_free']}).\n"
+        )
+    return text
 
 
 def _lines(lines: Any) -> str:

@@ -16,6 +16,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from lyapunov_policy.demos.dataset import Demonstrations
 from lyapunov_policy.errors import LyapunovPolicyError
 from lyapunov_policy.experiments.stages import ReproduceSettings, say
@@ -40,12 +42,25 @@ REFINE_EXCLUDED_KINDS = ("left_limits",)
 #: (second-order bounds: 10 to 25 s on hallway or cross on 2 shared cores), and a 3-minute
 #: guard after which no cell is split further (an unknown scene's worst case).
 CERTIFY_DEFAULTS: dict[str, Any] = {"depth": 6, "boundary_depth": 2, "time_budget": 180.0}
+#: What the arm task (3D, task space) asks of certify() unless told otherwise: 5 mm cells where
+#: undecided (the 20 mm base grid split twice), no further splits on the obstacles' boundaries
+#: (in 3D the boundary strips would hold most of the cells), the linear relaxations on every
+#: cell (on a 3 → 256 × 4 network they certify 10 mm cells the Taylor forms alone do not), the
+#: issue's budget of 30 minutes and 8 GB.
+ARM_CERTIFY_DEFAULTS: dict[str, Any] = {
+    "depth": 2,
+    "boundary_depth": 0,
+    "linear": "always",
+    "time_budget": 1800.0,
+    "max_memory_gb": 8.0,
+}
 #: The certificate summary's entries that go into ``metrics["guarantees"]["certificate"]``.
 CERTIFICATE_KEYS = (
     "certified_fraction",
     "certified_fraction_lower",
     "rho",
     "rho_sublevel",
+    "rho_free",
     "region_of_attraction_area",
     "region_of_attraction_fraction",
     "free_area",
@@ -85,12 +100,92 @@ def run_guarantees(
     cert, summary, files = _certify(scene, refined.policy, out, s, progress)
     times["certify_s"] = time.perf_counter() - t
     record = _record(refined, cert, summary)
+    if scene.dimension == 3:  # the arm task: are the demonstrations' starts in the region?
+        record["certificate"]["start_region"] = _start_region(cert, refined.policy, train_demos)
     if s.dense_starts > 0:
         t = time.perf_counter()
         record["dense"] = _dense(scene, refined.policy, s, progress)
         times["dense_s"] = time.perf_counter() - t
         record["settings"]["dense_starts"] = s.dense_starts
     return refined.policy, record, files
+
+
+def run_arm_guarantees(
+    scene: Scene,
+    policy: Policy,
+    train_demos: Demonstrations,
+    out: Path,
+    progress: bool,
+    seed: int = 0,
+    refine: dict[str, Any] | None = None,
+    certify: dict[str, Any] | None = None,
+) -> tuple[Policy, dict[str, Any], list[Path]]:
+    """The guarantees of the arm task: the task-space Lyapunov policy refined on the training
+    demonstrations (the payload's positions), then certified with
+    :data:`ARM_CERTIFY_DEFAULTS` under ``certify``; no dense rollouts (the arm's own
+    simulation does that). Returns what :func:`run_guarantees` does; the record gets the
+    stage wall times (``refine_s``, ``certify_s``). Raises
+    :class:`~lyapunov_policy.errors.LyapunovPolicyError` for a policy that is not a Lyapunov
+    network or a scene that is not 3D.
+    """
+    if scene.dimension != 3:
+        raise LyapunovPolicyError(
+            f"run_arm_guarantees is for 3D arm scenes; {scene.name!r} is {scene.dimension}D"
+        )
+    s = ReproduceSettings(
+        seed=seed,
+        guarantees=True,
+        refine=dict(refine or {}),
+        certify={**ARM_CERTIFY_DEFAULTS, **(certify or {})},
+        dense_starts=0,
+    )
+    times: dict[str, float] = {}
+    refined, record, files = run_guarantees(scene, policy, train_demos, out, s, times, progress)
+    record["wall_times_s"] = times
+    return refined, record, files
+
+
+def _start_region(cert: Any, policy: Policy, demos: Demonstrations) -> dict[str, Any]:
+    """Whether the demonstrations' starts lie in the certified sublevel sets: the region of
+    attraction {x in a certified cell : V(x) < ρ} and {x in a certified cell :
+    V(x) < ρ_free} (every free cell below ρ_free is certified); their count, how many do, the
+    largest V among them."""
+    starts = demos.positions[np.concatenate([[0], np.cumsum(demos.lengths)[:-1]])]
+    values = policy.batch_value(starts)
+    in_rho = cert.in_region(starts, values)
+    in_free = cert.in_region(starts, values, level="rho_free")
+    return jsonable(
+        {
+            "starts": len(starts),
+            "in_region": int(in_rho.sum()),
+            "contained": bool(in_rho.all()),
+            "in_free_sublevel": int(in_free.sum()),
+            "contained_free": bool(in_free.all()),
+            "max_value": float(values.max()),
+            "rho": cert.rho,
+            "rho_free": cert.rho_free,
+        }
+    )
+
+
+def arm_guarantees_stage(
+    on: bool,
+    scene: Scene,
+    policies: dict[str, Policy],
+    train_demos: Demonstrations,
+    out: Path,
+    progress: bool,
+    seed: int,
+) -> tuple[dict[str, Any] | None, list[Path]]:
+    """The hook of :func:`~lyapunov_policy.experiments.reproduce_arm.reproduce_arm`: with ``on``
+    and a trained ``"lyapunov"`` policy, :func:`run_arm_guarantees` replaces it in ``policies``
+    by the refined one; returns (``metrics["guarantees"]`` or None, the files written)."""
+    if not on or "lyapunov" not in policies:
+        return None, []
+    policies["lyapunov"], record, files = run_arm_guarantees(
+        scene, policies["lyapunov"], train_demos, out, progress, seed=seed
+    )
+    return record, files
 
 
 def _refine(
@@ -183,7 +278,9 @@ def _record(refined: Any, cert: Any, summary: dict[str, Any]) -> dict[str, Any]:
             },
             "wall_time_s": refined.wall_time,
         },
-        "certificate": {k: summary[k] for k in CERTIFICATE_KEYS} | {"wall_time_s": cert.elapsed},
+        # as metrics.json holds it (a non-finite level, e.g. no open leaf: null)
+        "certificate": jsonable({k: summary[k] for k in CERTIFICATE_KEYS})
+        | {"wall_time_s": cert.elapsed},
         "settings": {"refine": refined.settings, "certify": summary["settings"]},
     }
 
@@ -210,9 +307,12 @@ def _dense(scene: Scene, policy: Policy, s: ReproduceSettings, progress: bool) -
 
 
 __all__ = [
+    "ARM_CERTIFY_DEFAULTS",
     "CERTIFICATE_KEYS",
     "CERTIFY_DEFAULTS",
     "REFINE_DEFAULTS",
     "REFINE_EXCLUDED_KINDS",
+    "arm_guarantees_stage",
+    "run_arm_guarantees",
     "run_guarantees",
 ]

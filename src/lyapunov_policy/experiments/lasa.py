@@ -6,8 +6,11 @@ on some demonstrations and measures it on others with the metrics of
 (``trim_speed``, as the SEDS toolbox trims slow samples; the test demonstrations are used as
 recorded). Time-aligned metrics depend on the speed along the path, so
 every method's learned *directions* are rolled out with one speed law per shape fitted to the
-training demonstrations' speeds (:func:`fit_speed_profile`, :class:`RetimedPolicy`);
-:func:`evaluate_lasa_policy` measures any policy the same way.
+training demonstrations' speeds (:func:`fit_speed_profile`, :func:`rollout_policy`) unless the
+model learned its own speed (``learned_speed``, the Lyapunov default here);
+:func:`evaluate_lasa_policy` measures any policy the same way, and
+:func:`~lyapunov_policy.experiments.lasa_standard.evaluate_lasa_standard` with the standard
+definitions of the literature. Each shape's models are saved as ``<outdir>/<Shape>/<method>.lp``.
 """
 
 from __future__ import annotations
@@ -42,7 +45,9 @@ from lyapunov_policy.experiments.lasa_evaluate import (
     lasa_settings,
 )
 from lyapunov_policy.experiments.lasa_report import render_lasa_report
+from lyapunov_policy.experiments.lasa_standard import PROTOCOLS, standard_summary
 from lyapunov_policy.files import jsonable, write_text
+from lyapunov_policy.policy import Policy
 from lyapunov_policy.settings import build_settings, settings_dict
 
 if TYPE_CHECKING:
@@ -53,18 +58,33 @@ if TYPE_CHECKING:
 # --------------------------------------------------------------------------------------------
 
 #: Per-method keyword settings of a full run (passed to
-# :func:`~lyapunov_policy.learning.train.train`).
-#: Lyapunov: the issue's target of <= 1 min per shape and one torch thread (on 2 shared cores two
-#: are much slower); the guide condition (:func:`~lyapunov_policy.learning.lyapunov.fit_lyapunov`:
-# 256
-#: fresh random workspace points per mini-batch on which V must decrease along a field that
-#: leads onto the nearest demonstration and along it to the goal) removes the local minima of
-#: V away from the data that eq. 13 alone leaves (spurious attractors); ``goal_radius`` = the
-#: benchmark's 1 mm tolerance exempts the last pairs, where recordings overshoot the origin by
-#: a fraction of a millimetre and come back (BENCHMARKS.md, LASA). The older radial condition
-#: (``workspace_points``) stays available through ``method_settings``.
+#: :func:`~lyapunov_policy.learning.train.train`).
+#: Lyapunov: the issue's target of <= 1 min of CPU per shape (``cpu_budget``: the CPU time of
+#: the whole fit, so a loaded machine does not cut it short as a wall-time budget would) on one
+#: torch thread; ``patience``/``tol``: keep improving the directions while the objective
+#: (~0.02–0.05 here) still falls by 1e-4 within 150 epochs (the library's 1e-3 in 50 stops at
+#: a third of the budget with the directions unfinished; BENCHMARKS.md, LASA); the learned
+#: speed (docs/learning.md) follows the speed along each path; the guide condition
+#: (:func:`~lyapunov_policy.learning.lyapunov.fit_lyapunov`: 256 fresh random workspace points
+#: per mini-batch on which V must decrease along a field that leads onto the nearest
+#: demonstration and along it to the goal) removes the local minima of V away from the data
+#: that eq. 13 alone leaves (spurious attractors), at the library's weight (2.0: a quarter of
+#: it fits the four shapes of issue #20 slightly better but left 142 of Line's 256 grid starts
+#: at spurious attractors; BENCHMARKS.md, LASA); ``goal_radius`` = the benchmark's 1 mm
+#: tolerance exempts the last pairs, where recordings overshoot the origin by a fraction of a
+#: millimetre and come back. The older radial condition (``workspace_points``) stays
+#: available through ``method_settings``.
 DEFAULT_METHOD_SETTINGS: dict[str, dict[str, Any]] = {
-    "lyapunov": {"time_budget": 55.0, "threads": 1, "guide_points": 256, "goal_radius": 1.0},
+    "lyapunov": {
+        "cpu_budget": 55.0,
+        "threads": 1,
+        "patience": 150,
+        "tol": 1e-4,
+        "learned_speed": True,
+        "guide_points": 256,
+        "guide_weight": 2.0,
+        "goal_radius": 1.0,
+    },
     "seds": {},
 }
 #: Quick mode (tests): two shapes, tiny networks and budgets, a coarse grid.
@@ -77,6 +97,8 @@ QUICK_METHOD_SETTINGS: dict[str, dict[str, Any]] = {
         "guide_points": 32,
         "guide_hard": 8,
         "goal_radius": 1.0,
+        "learned_speed": True,
+        "learned_speed_steps": 20,
     },
     "seds": {"components": 2, "max_iterations": 10},
 }
@@ -88,10 +110,13 @@ QUICK_SETTINGS: dict[str, Any] = {
     "stream_resolution": 16,
 }
 SPEED_VARIANT = (
-    "fitted: every method's learned direction field is rolled out with one SpeedProfile per "
-    "shape, speed(x) = v0 · min(1, ‖x‖ / R), with (v0, R) the least-squares fit of the "
-    "training demonstrations' speeds as a function of the distance to the goal (R on a "
-    "geometric grid of 48 values from 0.2% to 50% of the shape's extent, v0 in closed form)"
+    "each model is rolled out (and saved) with the speed it is measured with: a Lyapunov model "
+    "trained with learned_speed keeps its learned speed (speed(x) = v_max · min(1, ‖x‖ / R) · "
+    "σ(x), σ ∈ [floor, 1] a small network fitted to the training demonstrations' speeds); "
+    "every other model's learned direction field gets one SpeedProfile per shape, speed(x) = "
+    "v0 · min(1, ‖x‖ / R), with (v0, R) the least-squares fit of the training demonstrations' "
+    "speeds as a function of the distance to the goal (R on a geometric grid of 48 values from "
+    "0.2% to 50% of the shape's extent, v0 in closed form)"
 )
 
 
@@ -113,11 +138,14 @@ def _train_and_evaluate(
     cfg: LasaSettings,
     method_settings: dict[str, Any],
     seed: int,
+    model_dir: Path | None = None,
 ) -> LasaEvaluation:
-    """Train ``method`` on one shape, retime it with the fitted speed, evaluate it."""
+    """Train ``method`` on one shape, give it the rollout speed, evaluate it (the library's
+    definitions and the standard ones) and save the model as ``model_dir/<method>.lp``."""
     from threadpoolctl import threadpool_limits
 
     from lyapunov_policy.evaluation.metrics import padded_box
+    from lyapunov_policy.experiments.lasa_standard import evaluate_lasa_standard
     from lyapunov_policy.learning.train import train
 
     train_set = load_lasa(
@@ -132,20 +160,55 @@ def _train_and_evaluate(
         # The workspace condition covers the spurious-attractor grid's box (all 7 demos).
         lo, hi = padded_box(load_lasa(name).positions, cfg.grid_pad)
         settings["workspace_box"] = (tuple(lo.tolist()), tuple(hi.tolist()))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     result = train(train_set, method=method, seed=seed, progress=False, **settings)
-    train_time = time.perf_counter() - t0
-    speed = fit_speed_profile(train_set)
+    train_time, train_cpu = time.perf_counter() - t0, time.process_time() - c0
+    policy = rollout_policy(result.policy, train_set)
     with threadpool_limits(limits=1):  # the rollouts: one BLAS thread (2 shared cores)
-        ev = evaluate_lasa_policy(RetimedPolicy(result.policy, speed), name, test_numbers, cfg)
+        ev = evaluate_lasa_policy(policy, name, test_numbers, cfg)
+        standard = evaluate_lasa_standard(policy, name, test_numbers, cfg)
+    model_path = None
+    if model_dir is not None:
+        model_dir.mkdir(parents=True, exist_ok=True)
+        model_path = policy.save(model_dir / f"{method}.lp")
     ev.metrics.update(
         train_time=train_time,
+        train_cpu_time=train_cpu,
         status=result.status,
         violations=dict(result.violations),
         training_points=int(train_set.positions.shape[0]),
-        speed={"max_speed": speed.max_speed, "taper_radius": speed.taper_radius},
+        speed=_speed_record(policy.speed),  # type: ignore[attr-defined]
+        standard=standard,
+        model=None if model_path is None else str(model_path),
     )
     return ev
+
+
+def rollout_policy(trained: Policy, train_set: Any) -> Policy:
+    """The policy the benchmark rolls out and saves: ``trained`` itself when it carries a
+    learned speed (:class:`~lyapunov_policy.policy.LearnedSpeed`), else a copy whose speed
+    profile is the one law per shape fitted to the training demonstrations
+    (:func:`fit_speed_profile`), in the data's units (mm, mm/s)."""
+    import copy
+
+    speed = getattr(trained, "speed", None)
+    if speed is None:
+        raise DatasetError(f"a {trained.kind} policy has no speed profile to set")
+    if getattr(speed, "learned", None) is not None:
+        return trained
+    out = copy.copy(trained)
+    out.speed = fit_speed_profile(train_set)  # type: ignore[attr-defined]
+    return out
+
+
+def _speed_record(speed: Any) -> dict[str, Any]:
+    rec: dict[str, Any] = {"max_speed": speed.max_speed, "taper_radius": speed.taper_radius}
+    learned = getattr(speed, "learned", None)
+    rec["learned"] = learned is not None
+    if learned is not None:
+        rec["learned_hidden"] = list(learned.hidden)
+        rec["learned_rmse"] = learned.train_rmse
+    return rec
 
 
 def _machine() -> dict[str, Any]:
@@ -185,6 +248,9 @@ def _summary(rows: dict[str, dict[str, Any]], wall_time: float) -> dict[str, Any
         train_time_total=float(sum(r["train_time"] for r in rows.values())),
         train_time_mean=_mean(r["train_time"] for r in rows.values()),
         train_time_max=float(max(r["train_time"] for r in rows.values())),
+        train_cpu_time_mean=_mean(r.get("train_cpu_time") for r in rows.values()),
+        train_cpu_time_max=float(max(r.get("train_cpu_time") or 0.0 for r in rows.values())),
+        standard=standard_summary(rows),
         wall_time=wall_time,
         statuses=statuses,
     )
@@ -346,7 +412,9 @@ def _run_all(
     for shape, method in bar:
         bar.set_postfix_str(f"{shape} / {method}")
         t0 = time.perf_counter()
-        ev = _train_and_evaluate(shape, method, *demos, cfg, per_method[method], seed)
+        ev = _train_and_evaluate(
+            shape, method, *demos, cfg, per_method[method], seed, json_path.parent / shape
+        )
         row, drawing = ev.metrics, ev.drawing
         row["wall_time"] = time.perf_counter() - t0
         wall[method] += row["wall_time"]
@@ -370,6 +438,7 @@ __all__ = [
     "END_TOLERANCE",
     "LASA_SHAPES",
     "N_DEMOS",
+    "PROTOCOLS",
     "QUICK_SHAPES",
     "LasaEvaluation",
     "LasaRun",
@@ -380,6 +449,7 @@ __all__ = [
     "fit_speed_profile",
     "load_lasa",
     "parse_demo_range",
+    "rollout_policy",
     "run_lasa",
     "shape_name",
 ]

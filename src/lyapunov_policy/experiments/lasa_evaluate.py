@@ -38,6 +38,7 @@ class LasaSettings(Settings):
     grid_pad: float = 0.1  # the grid spans the shape's bounding box grown by this × its extent
     box_pad: float = 0.5  # rollout limits: the box grown by this × its extent (leaving: reported)
     tolerance: float = 1.0  # mm: a rollout has converged within this distance of the origin
+    standard_tolerance: float = 0.5  # mm: the same for the standard definitions (lasa_standard)
     test_time_factor: float = 2.0  # test rollouts run at most this × their demo's duration
     grid_dt_factor: float = 5.0  # grid rollouts step by this × the shape's mean sample step
     grid_time_factor: float = 5.0  # grid rollouts run at most this × the longest demonstration
@@ -59,6 +60,7 @@ class LasaSettings(Settings):
             "need 0 <= grid_pad <= box_pad (grid inside the box)",
         )
         self.require(self.tolerance > 0, f"tolerance must be > 0 mm, got {self.tolerance}")
+        self.positive("standard_tolerance")
         self.positive("test_time_factor", "grid_dt_factor", "grid_time_factor")
         self.require(self.stream_resolution >= 2, "stream_resolution must be >= 2")
         self.require(0 < self.stall_window <= 1, "stall_window must be in (0, 1]")

@@ -39,7 +39,24 @@ LASA_REPORT = Template(
     "slow | shapes with spurious | train time mean / max (s) | wall time (s) |\n"
     "|---|---|---|---|---|---|---|---|---|---|---|\n"
     "$summary_rows"
+    "\n"
+    "## Standard definitions (means over shapes)\n"
+    "\n"
+    'As the learned-DS literature prints them (docs/metrics.md, "Standard LASA '
+    "definitions\"): each evaluated demonstration's Euler rollout from its first point at its "
+    "own dt for exactly its N samples, with the model's own (saved) speed; DTW/N (mm, the "
+    "optimal alignment's summed cost / N), CLF-DM swept area (mm²), Fréchet (mm), velocity "
+    "RMSE (mm/s), unit-vector MSE, spurious = grid rollouts ending farther than "
+    "$standard_tolerance mm from the target; training CPU time (s, process time) per shape.\n"
+    "\n"
+    "| method | DTW/N | SEA | Fréchet | v RMSE | unit MSE | spurious (total) | "
+    "train CPU mean / max (s) |\n"
+    "|---|---|---|---|---|---|---|---|\n"
+    "$standard_rows"
     "$methods"
+)
+STANDARD_ROW = Template(
+    "| $method | $dtw | $sea | $frechet | $rmse | $mse | $spurious | $cpu_mean / $cpu_max |\n"
 )
 SUMMARY_ROW = Template(
     "| $method | $dtw | $sea | $frechet | $rmse | $mse | $spurious | $stalled / $slow | "
@@ -94,6 +111,12 @@ def lasa_report_data(results: dict[str, Any]) -> dict[str, Any]:
         "summary_rows": "".join(
             SUMMARY_ROW.substitute(_summary_row(m, summ)) for m, summ in summary.items()
         ),
+        "standard_tolerance": f"{s.get('standard_tolerance', 0.5):g}",
+        "standard_rows": "".join(
+            STANDARD_ROW.substitute(_standard_row(m, summ))
+            for m, summ in summary.items()
+            if "standard" in summ
+        ),
         "methods": "".join(
             METHOD_SECTION.substitute(_method_section(m, rows, cfg, summary[m]))
             for m, rows in results["results"].items()
@@ -134,6 +157,21 @@ def _summary_row(method: str, summ: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def _standard_row(method: str, summ: dict[str, Any]) -> dict[str, Any]:
+    st = summ["standard"]
+    return {
+        "method": method,
+        "dtw": _fmt(st["dtw_n"]),
+        "sea": _fmt(st["swept_area"]),
+        "frechet": _fmt(st["frechet"]),
+        "rmse": _fmt(st["velocity_rmse"]),
+        "mse": _fmt(st["unit_vector_mse"]),
+        "spurious": st["spurious_total"],
+        "cpu_mean": _fmt(summ.get("train_cpu_time_mean")),
+        "cpu_max": _fmt(summ.get("train_cpu_time_max")),
+    }
+
+
 def _method_section(
     method: str, rows: dict[str, Any], cfg: dict[str, Any], summ: dict[str, Any]
 ) -> dict[str, Any]:
@@ -164,4 +202,10 @@ def _shape_row(shape: str, r: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-__all__ = ["LASA_REPORT", "METHOD_SECTION", "lasa_report_data", "render_lasa_report"]
+__all__ = [
+    "LASA_REPORT",
+    "METHOD_SECTION",
+    "STANDARD_ROW",
+    "lasa_report_data",
+    "render_lasa_report",
+]

@@ -2,8 +2,8 @@
 
 :func:`report_data` gathers the numbers of ``metrics.json`` into a dict of formatted strings
 (one entry per placeholder; a table or a list is one entry of whole lines, each ending in a
-newline) and :data:`REPORT` (with :data:`GUARANTEES` and :data:`DENSE` for the guarantees
-stage) renders them; :func:`render_report` does both.
+newline) and :data:`REPORT` (with :data:`REPAIR` for the repair stage, :data:`GUARANTEES` and
+:data:`DENSE` for the guarantees stage) renders them; :func:`render_report` does both.
 """
 
 from __future__ import annotations
@@ -52,6 +52,7 @@ REPORT = Template(
     "| method | status | violations | wall time [s] | reused |\n"
     "|---|---|---|---|---|\n"
     "$training_rows"
+    "$repair"
     "$guarantees"
     "\n"
     "## Wall times\n"
@@ -122,6 +123,23 @@ GUARANTEES = Template(
     "certification took $cert_time s\n"
     "$dense"
 )
+REPAIR = Template(
+    "\n"
+    "## Repair\n"
+    "\n"
+    "After training, the falsifier searched the Lyapunov policy for stuck runs and collisions "
+    "(rollouts with the evaluation's obstacle avoidance from $rollouts free grid points) and "
+    "for points of the free workspace where V ≤ 0 or V has a local minimum ($grid_points grid "
+    "points and a gradient-based search; $search_time s). Where it found any, trajectory "
+    "optimization planned new training demonstrations from them and the network was retrained "
+    "from its weights (at most $max_rounds rounds).\n"
+    "\n"
+    "- repair: $summary\n"
+    "$rounds"
+)
+REPAIR_ROUND_ROW = Template(
+    "| $round | $total ($kinds) | $starts | $planned | $train_status | $after | $time |\n"
+)
 ROUND_ROW = Template("| $round | $total ($kinds) | $starts | $planned | $train_status | $after |\n")
 DENSE = Template(
     "\n"
@@ -172,6 +190,7 @@ def report_data(scene: Scene, metrics: dict[str, Any], files: list[str]) -> dict
         "training_rows": "".join(
             TRAINING_ROW.substitute(_training_row(m, rec)) for m, rec in metrics["models"].items()
         ),
+        "repair": _repair_section(metrics.get("repair")),
         "guarantees": "" if g is None else GUARANTEES.substitute(guarantees_data(g)),
         "wall_rows": _lines(
             f"| {k.removesuffix('_s')} | {v:.1f} |" for k, v in metrics["wall_times_s"].items()
@@ -284,6 +303,49 @@ def guarantees_data(g: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def _repair_section(r: dict[str, Any] | None) -> str:
+    """The "Repair" section of ``metrics["repair"]`` (none for a run without the stage)."""
+    if r is None:
+        return ""
+    if r["status"] in ("off", "skipped"):
+        return f"\n## Repair\n\n- repair: {r['status']} ({r['reason']}).\n"
+    return REPAIR.substitute(repair_data(r))
+
+
+def repair_data(r: dict[str, Any]) -> dict[str, Any]:
+    """The placeholders of :data:`REPAIR` from ``metrics["repair"]`` (a stage that ran)."""
+    reused = " (reused from an earlier run)" if r.get("reused") else ""
+    if r["rounds_run"] == 0:
+        summary = f"nothing found; `lyapunov.lp` is evaluated as trained{reused}"
+    else:
+        summary = (
+            f"{r['status']} after {r['rounds_run']} round(s): found {_kinds(r['found'])}; the "
+            f"policy of round {r.get('kept_round', r['rounds_run'])} is kept (the one with the "
+            f"fewest left: {_kinds(r['final'])}), {r['demonstrations_added']} demonstrations "
+            f"added ({r['demonstrations']} training trajectories in all); `{r['model']}` is "
+            f"evaluated above{reused}"
+        )
+    summary += f"; {_num(r.get('wall_time_s'), '.1f')} s"
+    rows = "".join(
+        REPAIR_ROUND_ROW.substitute(_round_row(row) | {"time": _num(row.get("time"), ".1f")})
+        for row in r["rounds"]
+    )
+    if rows:
+        rows = (
+            "\n| round | found | starts tried | demonstrations added | training "
+            "| found after | elapsed [s] |\n|---|---|---|---|---|---|---|\n" + rows
+        )
+    search = r["search"]
+    return {
+        "rollouts": search["rollouts"],
+        "grid_points": search["grid_points"],
+        "search_time": _num(search["time_s"], ".1f"),
+        "max_rounds": r["settings"]["rounds"],
+        "summary": summary,
+        "rounds": rows,
+    }
+
+
 def _round_row(r: dict[str, Any]) -> dict[str, Any]:
     after = r.get("after")
     return {
@@ -385,9 +447,11 @@ __all__ = [
     "CAPTIONS",
     "DENSE",
     "GUARANTEES",
+    "REPAIR",
     "REPORT",
     "dense_data",
     "guarantees_data",
     "render_report",
+    "repair_data",
     "report_data",
 ]

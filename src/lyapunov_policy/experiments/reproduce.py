@@ -8,6 +8,12 @@ Stages (each timed, each printed as it runs):
 3. the Lyapunov policy and SEDS trained on the training trajectories (reused from
    ``lyapunov.lp`` / ``seds.lp`` when they exist and were trained on the same data with the same
    settings, as recorded in ``OUTDIR/state.json``);
+3b. the repair (:mod:`.repair`, on unless ``repair_rounds=0``, skipped with ``guarantees``):
+   the falsifier searches the trained Lyapunov policy for stuck runs and collisions with
+   avoidance from the dense grid and for minima of V; when it finds any, refinement plans
+   demonstrations there and retrains (bounded rounds and time), saved as
+   ``lyapunov_repaired.lp`` and evaluated in place of ``lyapunov.lp``; reused from
+   ``state.json`` when the trained model, the data and the settings are the same;
 4. optionally (``guarantees=True``, issue 10) the Lyapunov policy refined by
    counterexample-guided demonstrations (:func:`refine.refine` on the training trajectories,
    saved as ``lyapunov_refined.lp``; ``lyapunov.lp`` stays as trained) and certified
@@ -45,6 +51,7 @@ from lyapunov_policy.experiments.guarantees import (
     REFINE_EXCLUDED_KINDS,
     run_guarantees,
 )
+from lyapunov_policy.experiments.repair import check_repair, repair_stage
 from lyapunov_policy.experiments.report import render_report
 from lyapunov_policy.experiments.stages import (
     LYAPUNOV_DEFAULTS,
@@ -80,6 +87,7 @@ def reproduce(
     """
     s = build_settings(ReproduceSettings, settings, **overrides)
     check_methods({**LYAPUNOV_DEFAULTS, **s.lyapunov}, s.seds)
+    check_repair(s)
     ev_settings = EvaluateSettings(**{"seed": s.seed, **s.evaluation})
     sc = load_scene(scene) if isinstance(scene, str) else scene
     out = Path(outdir)
@@ -102,6 +110,11 @@ def reproduce(
 
     policies, models = train_methods(demos, train_demos, out, s, state, force, progress, times)
 
+    modulation = {"influence": 0.1 * sc.scale, **s.modulation}
+    repair, repair_files = repair_stage(
+        sc, policies, train_demos, out, s, state, (force, progress), modulation, times
+    )
+
     guarantees: dict[str, Any] | None = None
     guarantee_files: list[Path] = []
     if s.guarantees:
@@ -109,7 +122,6 @@ def reproduce(
             sc, policies["lyapunov"], train_demos, out, s, times, progress
         )
 
-    modulation = {"influence": 0.1 * sc.scale, **s.modulation}
     evaluations = evaluate_methods(
         sc, policies, val_demos, ev_settings, modulation, times, progress,
         state_recorder(out, state),
@@ -117,7 +129,7 @@ def reproduce(
 
     t = time.perf_counter()
     files = reproduce_figures(sc, demos, val_demos, policies, evaluations, out, s, modulation)
-    files += guarantee_files
+    files += repair_files + guarantee_files
     times["figures_s"] = time.perf_counter() - t
 
     metrics = _metrics(
@@ -132,6 +144,10 @@ def reproduce(
         "evaluation": ev_settings.to_dict(),
         "modulation": modulation,
     }
+    if repair is not None:
+        metrics["repair"] = repair
+        metrics["settings"]["repair_rounds"] = s.repair_rounds
+        metrics["settings"]["repair"] = s.repair
     if guarantees is not None:
         metrics["guarantees"] = guarantees
         metrics["settings"]["guarantees"] = guarantees["settings"]

@@ -1,4 +1,5 @@
-"""``reproduce_arm(scene, outdir)``: the paper's Experiments 2-3 (Meca500 shelf task) end to end.
+"""``reproduce_arm(scene, outdir)``: the paper's Experiments 2-3 (the shelf task) end to end, with
+the Meca500 or the arm a scene names (``[robot] urdf``, e.g. the Panda of ``panda-shelf``).
 
 Stages (each timed, each printed as it runs):
 
@@ -44,7 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lyapunov_policy._version import __version__
-from lyapunov_policy.arm.meca500 import meca500
+from lyapunov_policy.arm.from_scene import robot_from_scene
 from lyapunov_policy.arm.robot import RobotModel
 from lyapunov_policy.demos.dataset import Demonstrations, load_demonstrations
 from lyapunov_policy.errors import LyapunovPolicyError, SceneError
@@ -52,6 +53,7 @@ from lyapunov_policy.evaluation.evaluate import EvaluateSettings, Evaluation
 from lyapunov_policy.experiments.arm_report import render_arm_report
 from lyapunov_policy.experiments.arm_simulation import animate, animation_start, simulate
 from lyapunov_policy.experiments.figures import mse_and_value_figures
+from lyapunov_policy.experiments.guarantees import arm_guarantees_stage
 from lyapunov_policy.experiments.stages import (
     LYAPUNOV_DEFAULTS,
     ArmReproduceSettings,
@@ -94,17 +96,19 @@ def reproduce_arm(
     progress: bool = True,
     robot: RobotModel | None = None,
     settings: ArmReproduceSettings | None = None,
+    guarantees: bool = False,
     **overrides: Any,
 ) -> ReproduceResult:
     """Run the whole arm experiment for ``scene`` (default the built-in ``shelf``) with
-    ``robot`` (default :func:`~lyapunov_policy.arm.meca500.meca500`) and write it to ``outdir``.
+    ``robot`` (default :func:`~lyapunov_policy.arm.from_scene.robot_from_scene`: the scene's
+    ``[robot] urdf`` arm, else the Meca500) and write it to ``outdir``.
 
     ``overrides`` are :class:`ArmReproduceSettings` fields (a bad one raises
     :class:`~lyapunov_policy.errors.SettingsError`); a scene that is not 3D, or where the
     robot reaches no grid start, raises :class:`~lyapunov_policy.errors.SceneError`.
+    ``guarantees``: refine and certify the trained Lyapunov policy, evaluate the refined one
+    (:func:`~lyapunov_policy.experiments.guarantees.run_arm_guarantees`).
     """
-    from lyapunov_policy.arm.trajopt import reachable_starts
-
     t_all = time.perf_counter()
     s, lyapunov, ev_settings, sc, rb = _setup(scene, robot, settings, overrides)
     out = Path(outdir)
@@ -114,13 +118,7 @@ def reproduce_arm(
     state.update(finished=[], evaluations={})  # this run's stages
 
     t = time.perf_counter()
-    grid = reachable_starts(sc, rb)[0]
-    if len(grid) == 0:
-        raise SceneError(f"scene {sc.name!r}: no grid start is reachable by {rb.name!r}")
-    from lyapunov_policy.demos.collect import select_starts
-
-    planned = select_starts(sc, grid, s.demos)  # (N, 3): every grid start unless demos=N
-    demos, collection = _demonstrations(sc, rb, planned, out, s, force, progress)
+    grid, planned, demos, collection = _collection_stage(sc, rb, out, s, force, progress)
     times["demonstrations_s"] = time.perf_counter() - t
     state["demos"] = demos_fingerprint(demos)
     save_state(out, state, "demonstrations")
@@ -135,6 +133,7 @@ def reproduce_arm(
         seed=s.seed, device=s.device, methods=s.methods, lyapunov=lyapunov, seds=s.seds
     )
     policies, models = train_methods(demos, train_demos, out, rs, state, force, progress, times)
+    g, g_files = arm_guarantees_stage(guarantees, sc, policies, train_demos, out, progress, s.seed)
 
     modulation = {"influence": 0.1 * sc.scale, **s.modulation}
     say("evaluating in task space (the payload alone)", progress)
@@ -148,7 +147,7 @@ def reproduce_arm(
     times["simulation_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    files = [out / "demos.npz", *(out / f"{m}.lp" for m in policies)]
+    files = [out / "demos.npz", *(out / f"{m}.lp" for m in policies), *g_files]
     files += _figures(sc, val_demos, policies, evaluations, out, s)
     anim, render_note = _render(sim, sim_record, random, policies, sc, out, s, modulation)
     files += anim
@@ -165,7 +164,29 @@ def reproduce_arm(
         "wall_times_s": times,
         "settings": _settings_record(s, lyapunov, ev_settings, modulation),
     }
+    metrics |= {"guarantees": g} if g is not None else {}
     return write_results(out, sc, metrics, evaluations, files, render_arm_report, progress)
+
+
+def _collection_stage(
+    sc: Scene,
+    rb: RobotModel,
+    out: Path,
+    s: ArmReproduceSettings,
+    force: bool,
+    progress: bool,
+) -> tuple[FloatArray, FloatArray, Demonstrations, dict[str, Any]]:
+    """The reachable start grid, the starts planned from, and their demonstrations (reused
+    from ``out`` when they match): ``(grid, planned, demos, collection record)``."""
+    from lyapunov_policy.arm.trajopt import reachable_starts
+    from lyapunov_policy.demos.collect import select_starts
+
+    grid = reachable_starts(sc, rb)[0]
+    if len(grid) == 0:
+        raise SceneError(f"scene {sc.name!r}: no grid start is reachable by {rb.name!r}")
+    planned = select_starts(sc, grid, s.demos)  # (N, 3): every grid start unless demos=N
+    demos, collection = _demonstrations(sc, rb, planned, out, s, force, progress)
+    return grid, planned, demos, collection
 
 
 def _setup(
@@ -182,7 +203,7 @@ def _setup(
     sc = load_scene(scene) if isinstance(scene, str) else scene
     if sc.dimension != 3:
         raise SceneError(f"reproduce_arm needs a 3D arm scene; {sc.name!r} is {sc.dimension}D")
-    return s, lyapunov, ev_settings, sc, meca500() if robot is None else robot
+    return s, lyapunov, ev_settings, sc, robot_from_scene(sc) if robot is None else robot
 
 
 def _evaluation_defaults(s: ArmReproduceSettings) -> dict[str, Any]:
@@ -352,6 +373,7 @@ def _metrics(
     return {
         "scene": scene.name,
         "robot": robot.name,
+        "joints": robot.n_joints,
         "library_version": __version__,
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
         "machine": f"{platform.machine()}, Python {platform.python_version()}",

@@ -40,6 +40,8 @@ METHODS: tuple[Method, ...] = ("lyapunov", "seds")  # in the order of the report
 #: whole experiment within minutes on a laptop CPU, and one torch thread (the 128-wide network's
 #: small matrix products run faster on one thread than on two contended ones).
 LYAPUNOV_DEFAULTS: dict[str, Any] = {"time_budget": 240.0, "threads": 1}
+#: Most rounds the repair stage accepts (``repair_rounds``; the CLI's ``MAX_ROUNDS``).
+MAX_REPAIR_ROUNDS = 1000
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,10 @@ class ReproduceSettings(Settings):
     # with guarantees: roll the refined policy out with avoidance from at least this many
     # dense free starts (evaluation.dense.dense_check); 0 skips it
     dense_starts: int = 10_000
+    # the repair stage (experiments.repair): at most this many rounds of falsify (stuck runs,
+    # collisions, minima of V) → plan → retrain after training; 0 turns the stage off
+    repair_rounds: int = 3
+    repair: dict[str, Any] = field(default_factory=dict)  # refine() overrides (REPAIR_DEFAULTS)
 
     def validate(self) -> None:
         self.require(bool(self.methods), "methods is empty: name at least one of lyapunov, seds")
@@ -83,6 +89,15 @@ class ReproduceSettings(Settings):
             f"field_resolution must be >= 8, got {self.field_resolution}",
         )
         self.positive("dense_starts", allow_zero=True)
+        self.require(
+            0 <= self.repair_rounds <= MAX_REPAIR_ROUNDS,
+            f"repair_rounds must be in [0, {MAX_REPAIR_ROUNDS}] (0 turns the repair stage "
+            f"off), got {self.repair_rounds}",
+        )
+        self.require(
+            "rounds" not in self.repair,
+            "repair={'rounds': ...} is not a setting: the rounds are repair_rounds",
+        )
         self.require(
             not self.guarantees or "lyapunov" in self.methods,
             f"guarantees=True refines and certifies the Lyapunov policy, but methods is "
@@ -350,6 +365,7 @@ def one_line(ev: Evaluation) -> str:
 
 __all__ = [
     "LYAPUNOV_DEFAULTS",
+    "MAX_REPAIR_ROUNDS",
     "METHODS",
     "ArmReproduceSettings",
     "ReproduceResult",

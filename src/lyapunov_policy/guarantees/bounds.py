@@ -17,6 +17,7 @@ from typing import Any, Literal, get_args
 import numpy as np
 from numpy.typing import NDArray
 
+from lyapunov_policy.guarantees.crown import linear_bounds
 from lyapunov_policy.guarantees.intervals import (
     ROUNDING,
     _add,
@@ -63,11 +64,15 @@ class IntervalLyapunov:
     """Sound bounds of V, ∇V and ∇²V of a :class:`LyapunovPolicy` over boxes in x (m).
 
     The network's float64 weights are read once; ``chunk`` boxes go through each batched pass
-    (small: the arrays stay in cache).
+    (small: the arrays stay in cache). ``linear``: the pre-activation ranges and φ of every
+    box pass also get the forward linear-relaxation bounds of
+    :func:`~lyapunov_policy.guarantees.crown.linear_bounds` (intersected: the tighter of the
+    two per neuron and box).
     """
 
-    def __init__(self, policy: LyapunovPolicy, chunk: int = 512) -> None:
+    def __init__(self, policy: LyapunovPolicy, chunk: int = 512, linear: bool = False) -> None:
         self.layers = policy.net.layers()
+        self.linear = bool(linear)
         self.goal = np.asarray(policy.goal, dtype=np.float64)
         self.scale = float(policy.scale)
         self.chunk = int(chunk)
@@ -81,8 +86,18 @@ class IntervalLyapunov:
         pad = 1e-15 * (np.abs(lo) + np.abs(hi)) + 1e-300
         return lo - pad, hi + pad
 
-    def bounds(self, x_lo: FloatArray, x_hi: FloatArray, gradient: bool = True) -> ValueBounds:
-        """IBP bounds of V and ∇V over the boxes [x_lo, x_hi] (B, d) m.
+    def _relaxed(self, u_lo: FloatArray, u_hi: FloatArray, linear: bool) -> tuple[Any, Any]:
+        """(the linear bounds of φ or None, the pre-activation ranges or None) of the boxes."""
+        if not (self.linear and linear):
+            return None, None
+        p_lo, p_hi, ranges = linear_bounds(self.layers, u_lo, u_hi)
+        return (p_lo, p_hi), ranges
+
+    def bounds(
+        self, x_lo: FloatArray, x_hi: FloatArray, gradient: bool = True, linear: bool = True
+    ) -> ValueBounds:
+        """IBP bounds of V and ∇V over the boxes [x_lo, x_hi] (B, d) m (with the linear
+        relaxations where the instance has them and ``linear``: off for points).
 
         Where a box contains the goal the gradient bounds are NaN (V is not differentiable
         there); V's bounds still hold (‖u‖ is bounded directly).
@@ -93,7 +108,10 @@ class IntervalLyapunov:
         for i in range(0, n, self.chunk):
             j = min(i + self.chunk, n)
             u_lo, u_hi = self._u_box(x_lo[i:j], x_hi[i:j])
-            p_lo, p_hi, d_lo, d_hi = interval_network(self.layers, u_lo, u_hi, gradient)
+            phi, ranges = self._relaxed(u_lo, u_hi, linear)
+            p_lo, p_hi, d_lo, d_hi = interval_network(self.layers, u_lo, u_hi, gradient, ranges)
+            if phi is not None:
+                p_lo, p_hi = np.maximum(p_lo, phi[0]), np.minimum(p_hi, phi[1])
             r_lo, r_hi = _norm_bounds(u_lo, u_hi)
             lo = p_lo - self.phi0[1] + r_lo
             hi = p_hi - self.phi0[0] + r_hi
@@ -122,7 +140,12 @@ class IntervalLyapunov:
         for i in range(0, n, self.chunk):
             j = min(i + self.chunk, n)
             u_lo, u_hi = self._u_box(x_lo[i:j], x_hi[i:j])
-            p_lo, p_hi, d_lo, d_hi, t_lo, t_hi = interval_network_hessian(self.layers, u_lo, u_hi)
+            phi, ranges = self._relaxed(u_lo, u_hi, True)
+            p_lo, p_hi, d_lo, d_hi, t_lo, t_hi = interval_network_hessian(
+                self.layers, u_lo, u_hi, ranges
+            )
+            if phi is not None:
+                p_lo, p_hi = np.maximum(p_lo, phi[0]), np.minimum(p_hi, phi[1])
             r_lo, r_hi = _norm_bounds(u_lo, u_hi)
             lo = p_lo - self.phi0[1] + r_lo
             hi = p_hi - self.phi0[0] + r_hi
@@ -156,7 +179,7 @@ class IntervalLyapunov:
         b = self.bounds(x_lo, x_hi, gradient=True)
         c = 0.5 * (x_lo + x_hi)
         r = np.maximum(x_hi - c, c - x_lo)
-        centre = self.bounds(c, c, gradient=False)
+        centre = self.bounds(c, c, gradient=False, linear=False)
         gmax = np.maximum(np.abs(b.g_lo), np.abs(b.g_hi))  # NaN where the box holds the goal
         spread = np.einsum("ij,ij->i", gmax, r) * (1 + 1e-12)
         ok = np.isfinite(spread)
@@ -179,6 +202,8 @@ def _speed_bounds(
     tau = max(sp.taper_radius, 1e-12)
     s_lo = sp.max_speed * np.minimum(1.0, r_lo / tau)
     s_hi = sp.max_speed * np.minimum(1.0, r_hi / tau)
+    if sp.learned is not None:  # a learned fraction σ(x) ∈ [floor, 1] multiplies the speed
+        s_lo = s_lo * sp.learned.floor
     if sp.velocity_limit is not None:
         # The limit scaling divides by max(1, speed·max_i |n_i|/lim_i) ≤ max(1, speed/min lim).
         s_lo = np.minimum(s_lo, min(sp.velocity_limit))
@@ -319,7 +344,7 @@ def _taylor_value(
     c = 0.5 * (x_lo + x_hi)
     r = np.maximum(x_hi - c, c - x_lo)
     cell = ivl.second_order(x_lo, x_hi)
-    pt = ivl.bounds(c, c, gradient=True)
+    pt = ivl.bounds(c, c, gradient=True, linear=False)
     ok = np.all(np.isfinite(cell.g_lo) & np.isfinite(pt.g_lo), axis=1)
     g_lo, g_hi = cell.g_lo.copy(), cell.g_hi.copy()
     v_lo, v_hi = cell.v_lo.copy(), cell.v_hi.copy()

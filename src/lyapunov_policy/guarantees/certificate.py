@@ -7,6 +7,7 @@ docs/guarantees.md#region-of-attraction for ``rho`` and ``rho_sublevel``.
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,12 +16,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lyapunov_policy.files import jsonable, write_text
+from lyapunov_policy.files import atomic_path, jsonable
 from lyapunov_policy.numerics import FloatArray
 
 #: Leaf statuses of a :class:`Certificate` (the codes are the indices).
 STATUSES = ("certified", "refuted", "undecided", "goal", "boundary", "blocked")
 CERTIFIED, REFUTED, UNDECIDED, GOAL, BOUNDARY, BLOCKED = range(6)
+#: Leaves per piece of :meth:`Certificate.save` (the JSON text of one piece is in memory).
+SAVE_ROWS = 65536
 
 
 @dataclass(eq=False)
@@ -49,6 +52,9 @@ class Certificate:
     settings: dict[str, Any]
     elapsed: float  # s
     info: dict[str, Any] = field(default_factory=dict)
+    #: {x in a leaf proven free : V(x) < rho_free} ⊆ certified ∪ goal cells: the least lower
+    #: bound of V over the refuted and undecided leaves (+inf without any)
+    rho_free: float = math.inf
 
     @property
     def areas(self) -> FloatArray:
@@ -91,6 +97,28 @@ class Certificate:
         inside = (self.status == CERTIFIED) & (self.value_upper < self.rho)
         return float(self.areas[inside].sum())
 
+    def in_region(
+        self, points: FloatArray, values: FloatArray | None = None, level: str = "rho"
+    ) -> NDArray[np.bool_]:
+        """(N,) whether each point (N, d) lies in {x in a certified leaf : V(x) < c}, c =
+        ``rho`` (the certified region of attraction) or, with ``level="rho_free"``,
+        ``rho_free``: in a certified leaf and with ``values`` (V at the points, float64) below
+        c, or, without ``values``, in a certified leaf whose upper bound of V is below c
+        (sound, more conservative)."""
+        c = {"rho": self.rho, "rho_free": self.rho_free}[level]
+        x = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        cert = np.flatnonzero(self.status == CERTIFIED)
+        lo, hi, v_hi = self.lower[cert], self.upper[cert], self.value_upper[cert]
+        inside = np.zeros(len(x), dtype=bool)
+        for i in range(0, len(x), 256):  # (256, M) comparisons at a time
+            p = x[i : i + 256, None, :]
+            hit = np.all((p >= lo[None]) & (p <= hi[None]), axis=2)
+            ok = hit & (v_hi[None] < c) if values is None else hit
+            inside[i : i + 256] = ok.any(axis=1)
+        if values is not None:
+            inside &= np.asarray(values, dtype=np.float64) < c
+        return inside
+
     def summary(self) -> dict[str, Any]:
         """JSON-friendly counts, areas, fractions, ρ and timing."""
         free = self.free_area
@@ -103,6 +131,7 @@ class Certificate:
             "certified_fraction_lower": self.certified_fraction_lower,
             "rho": self.rho,
             "rho_sublevel": self.rho_sublevel,
+            "rho_free": self.rho_free,
             "region_of_attraction_area": self.region_of_attraction_area,
             "region_of_attraction_fraction": (
                 self.region_of_attraction_area / free if free > 0 else 0.0
@@ -115,20 +144,34 @@ class Certificate:
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the summary, the leaves and the counterexamples as strict JSON, atomically
-        (through :func:`~lyapunov_policy.files.jsonable`: a non-finite number is ``null``)."""
-        data = self.summary()
-        data["leaves"] = {
-            "lower": self.lower.tolist(),
-            "upper": self.upper.tolist(),
-            "status": [STATUSES[k] for k in self.status],
-            "value_lower": self.value_lower.tolist(),
-            "value_upper": self.value_upper.tolist(),
-        }
-        data["counterexample_points"] = [
+        (through :func:`~lyapunov_policy.files.jsonable`: a non-finite number is ``null``).
+
+        The leaves are written :data:`SAVE_ROWS` at a time, so a certificate of millions of
+        leaves is saved without its whole JSON text in memory."""
+        head = json.dumps(jsonable(self.summary()))
+        cex = [
             {"kind": str(k), "location": p.tolist()}
             for k, p in zip(self.counterexample_kinds, self.counterexamples, strict=True)
         ]
-        return write_text(path, json.dumps(jsonable(data)))
+        names = np.asarray(STATUSES)
+        columns = {
+            "lower": self.lower,
+            "upper": self.upper,
+            "status": names[self.status],
+            "value_lower": self.value_lower,
+            "value_upper": self.value_upper,
+        }
+        target = Path(path)
+        with atomic_path(target) as tmp, open(tmp, "w", encoding="utf-8") as f:
+            f.write(head[:-1] + ', "leaves": {')
+            for c, (key, values) in enumerate(columns.items()):
+                f.write(f'{", " if c else ""}"{key}": [')
+                for i in range(0, len(values), SAVE_ROWS):
+                    part = json.dumps(jsonable(values[i : i + SAVE_ROWS].tolist()))[1:-1]
+                    f.write((", " if i and part else "") + part)
+                f.write("]")
+            f.write('}, "counterexample_points": ' + json.dumps(jsonable(cex)) + "}")
+        return target
 
 
 __all__ = [

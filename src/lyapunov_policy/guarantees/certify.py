@@ -20,13 +20,15 @@ and the assumptions: :see docs/guarantees.md#certificate-what-is-proven.
 
 from __future__ import annotations
 
-import itertools
-import time
-from dataclasses import dataclass, field
-from typing import Any
+import contextlib
+import math
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, get_args
 
 import numpy as np
-from numpy.typing import NDArray
 
 from lyapunov_policy.errors import CertificateError
 from lyapunov_policy.guarantees.bounds import (
@@ -35,9 +37,6 @@ from lyapunov_policy.guarantees.bounds import (
     IntervalLyapunov,
     SecondOrderBounds,
     ValueBounds,
-    _cell_bounds,
-    _point_check,
-    _taylor_value,
 )
 from lyapunov_policy.guarantees.certificate import (
     BLOCKED,
@@ -55,17 +54,38 @@ from lyapunov_policy.guarantees.intervals import (
     interval_network,
     interval_network_hessian,
 )
+from lyapunov_policy.guarantees.levels import (
+    CEX_KINDS,
+    MASK_CELLS,  # noqa: F401 (public: the mask's cell limit)
+    _Cells,
+    _Run,
+    children,
+    decide_batch,
+    leaf_rows,
+    linear_mode,
+)
 from lyapunov_policy.guarantees.region import region_levels
+from lyapunov_policy.guarantees.store import RunStore
 from lyapunov_policy.learning.lyapunov import LyapunovPolicy
+from lyapunov_policy.log import get_logger
 from lyapunov_policy.numerics import FloatArray
+from lyapunov_policy.parallel import run_parallel
 from lyapunov_policy.policy import Policy
+from lyapunov_policy.policy.scene_match import scene_fingerprint
 from lyapunov_policy.scene.scene import Scene
 from lyapunov_policy.settings import Settings, build_settings, settings_dict
 
-#: Most cells of the region-of-attraction mask (the level used drops below ``depth`` above it).
-MASK_CELLS = 2**24
-#: (V_lo, V_hi) of a cell without a certified parent: no information.
-_NO_V = np.array([-np.inf, np.inf])
+_log = get_logger(__name__)
+
+
+#: Where the linear relaxations of :mod:`~lyapunov_policy.guarantees.crown` are used:
+#: "fallback" (on the cells the Taylor or interval forms leave open and no point refutes, then
+#: the tighter of the two per cell), "always" (every box, intersected with the intervals) or
+#: "off". The default (None) is "always" in 3D (most cells need them) and "off" in 2D (the
+#: Taylor forms leave < 0.3% undecided there; "fallback" certifies 0.01% more of hallway at 4%
+#: more time and coarser cells).
+LinearMode = Literal["fallback", "always", "off"]
+LINEAR_MODES: tuple[LinearMode, ...] = get_args(LinearMode)
 
 
 @dataclass(frozen=True)
@@ -75,6 +95,7 @@ class CertifySettings(Settings):
     cell_size: float | None = None  # m, side of the base grid cells; None: scene.scale / 16
     depth: int = 6  # maximum number of 2^d splits of a base cell
     boundary_depth: int = 2  # further splits of cells that meet an obstacle's boundary
+    goal_depth: int = 2  # further splits of undecided cells where the speed tapers to the goal
     reach_depth: int | None = None  # certified cells that may step out of F: split to it
     max_cells: int = 2_000_000  # budget of cells evaluated in all (the refinement stops there)
     cell_batch: int = 4096  # cells whose bounds are computed at once (bounds the memory)
@@ -83,8 +104,10 @@ class CertifySettings(Settings):
     epsilon: float | None = None  # required relative decrease per step; None: the model's ε
     goal_radius: float | None = None  # m, excluded ball around the goal; None: the tolerance
     bound: BoundKind = "taylor"  # "taylor": second-order forms; "interval": first-order IBP
+    linear: LinearMode | None = None  # relaxations through tanh (LINEAR_MODES); None: by d
     pieces: int = 4  # "interval" only: pieces of the Euler segment, each with a gradient box
     chunk: int = 512  # cells per batched interval pass (small: the arrays stay in cache)
+    max_memory_gb: float = 4.0  # GB; a run whose estimated peak is larger is refused up front
 
     def validate(self) -> None:
         self.positive("cell_size", "time_budget", "dt", allow_none=True)
@@ -92,6 +115,9 @@ class CertifySettings(Settings):
         self.require(
             0 <= self.boundary_depth <= 8,
             f"boundary_depth must be in [0, 8], got {self.boundary_depth}",
+        )
+        self.require(
+            0 <= self.goal_depth <= 8, f"goal_depth must be in [0, 8], got {self.goal_depth}"
         )
         self.require(
             self.reach_depth is None or self.reach_depth >= 0,
@@ -106,6 +132,7 @@ class CertifySettings(Settings):
         self.positive("goal_radius", allow_none=True, allow_zero=True)
         self.require(self.chunk >= 1, f"chunk must be >= 1, got {self.chunk}")
         self.require(self.pieces >= 1, f"pieces must be >= 1, got {self.pieces}")
+        self.positive("max_memory_gb")
 
 
 def certify_settings(base: CertifySettings | None = None, **overrides: Any) -> CertifySettings:
@@ -123,320 +150,292 @@ def certify(
     scene: Scene,
     settings: CertifySettings | None = None,
     progress: bool = False,
+    *,
+    run_dir: str | Path | None = None,
+    workers: int = 1,
+    scheduler: Any = None,
     **overrides: Any,
 ) -> Certificate:
     """Prove (P) V > 0 and (D) V(x + dt π(x)) ≤ (1 − ε)V(x) on cells of ``scene``'s free space.
 
     ``policy`` is a :class:`LyapunovPolicy` (a :class:`ModulatedPolicy` is certified through
     its nominal policy). ``settings``/``overrides``: :class:`CertifySettings`; ``progress``
-    shows a bar per level. Raises :class:`CertificateError` for a policy without a network, a
-    dimension mismatch or a base grid too fine for the region-of-attraction mask, and
+    shows a bar per level. The decided cells go to ``run_dir`` batch by batch (a temporary
+    directory, removed at the end, when None): a run interrupted there resumes where it
+    stopped when called again with the same ``run_dir`` (the directory is kept; remove it once
+    the certificate is saved). The batches of a level run on the Dask ``scheduler`` (an
+    address or a ``distributed.Client``), or with ``workers`` > 1 on a local Dask cluster of
+    that many processes started for the run, with the same result as in this process.
+
+    Raises :class:`CertificateError` for a policy without a network, a dimension mismatch, a
+    base grid too fine for the region-of-attraction mask, a run that would need more than
+    ``max_memory_gb`` or a ``run_dir`` of another run, and
     :class:`~lyapunov_policy.errors.SettingsError` for a bad setting.
     """
+    s = certify_settings(settings, **overrides)
+    run = _Run.start(policy, scene, s)
+    need = memory_estimate(run)
+    if need > s.max_memory_gb * 1e9:
+        raise CertificateError(
+            f"certify on scene {scene.name!r} at depth {s.depth} + boundary_depth "
+            f"{s.boundary_depth} may evaluate {_cell_bound(run):,} cells (max_cells "
+            f"{s.max_cells:,}): about {need / 1e9:.2f} GB, over max_memory_gb "
+            f"{s.max_memory_gb:g}; lower the depth or max_cells, or raise max_memory_gb"
+        )
+    with _store(run, run_dir) as store, _cluster(workers, scheduler) as cluster:
+        try:
+            last = _run_levels(run, store, progress, cluster)
+        except KeyboardInterrupt:
+            if run_dir is not None:
+                _log.warning(
+                    "certify interrupted: the decided batches are kept in %s; certify again "
+                    "with the same run directory to resume",
+                    run_dir,
+                )
+            raise
+        return _certificate(run, store, last)
+
+
+@contextlib.contextmanager
+def _cluster(workers: int, scheduler: Any) -> Iterator[Any]:
+    """The Dask scheduler of the run: ``scheduler``, a local cluster of ``workers`` processes
+    (one thread each) for the run's duration, or None (this process)."""
+    if scheduler is not None or workers <= 1:
+        yield scheduler
+        return
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:  # pragma: no cover - exercised where the extra is absent
+        raise CertificateError(
+            "workers > 1 needs Dask distributed: pip install 'lyapunov-policy[distributed]'"
+        ) from None
+    with (
+        LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as local,
+        Client(local) as client,
+    ):
+        yield client
+
+
+@contextlib.contextmanager
+def _store(run: _Run, run_dir: str | Path | None) -> Iterator[RunStore]:
+    """The run's :class:`RunStore` in ``run_dir`` (kept), or in a temporary directory."""
+    if run_dir is not None:
+        yield RunStore(run_dir, run_key(run))
+        return
+    with tempfile.TemporaryDirectory(prefix="certify-") as tmp:
+        yield RunStore(tmp, run_key(run))
+
+
+#: Settings a run may be resumed with other values of: the levels on disk do not depend on
+#: them (the budgets only decide whether a further level is started).
+_BUDGETS = ("max_memory_gb", "time_budget", "max_cells")
+
+
+def run_key(run: _Run) -> dict[str, Any]:
+    """What identifies a run in its directory: the network, the scene, the settings that
+    change the decided cells (not the budgets: a run stopped by one resumes with a larger
+    one and goes on)."""
+    from lyapunov_policy.files import fingerprint
+
+    net = run.nominal
+    parts = [a for w, b in net.net.layers() for a in (w, b)]
+    sp = net.speed
+    speed = [sp.max_speed, sp.taper_radius, *(sp.velocity_limit or ())]
+    if sp.learned is not None:  # σ's floor enters the bounds (bounds._speed_bounds)
+        speed.append(sp.learned.floor)
+        parts += [a for w, b in sp.learned.layers for a in (w, b)]
+    return {
+        "policy": fingerprint(*parts, net.goal, np.float64(net.scale), np.array(speed), digits=16),
+        "scene": scene_fingerprint(run.scene),
+        "scene_limits": [run.scene.lower.tolist(), run.scene.upper.tolist()],
+        "safety_distance": run.scene.safety_distance,
+        "dt": run.dt,
+        "epsilon": run.eps,
+        "goal_radius": run.goal_radius,
+        **{k: v for k, v in settings_dict(run.s).items() if k not in _BUDGETS},
+    }
+
+
+def _run_levels(run: _Run, store: RunStore, progress: bool, scheduler: Any) -> int:
+    """Decide the levels one after the other (skipping those on disk); the last level decided.
+
+    Between levels the budget is checked: no further level when its cells would pass
+    ``max_cells`` or ``time_budget`` is spent (the split cells of the last level are then
+    leaves)."""
     from tqdm import tqdm
 
-    run = _Run.start(policy, scene, settings, overrides)
-    cells: _Cells | None = run.base_cells()
-    leaves = _Leaves()
+    s, d = run.s, run.scene.dimension
     bar = tqdm(
         total=run.levels + 1, desc="certify", unit="level", disable=None if progress else True
     )
-    for level in range(run.levels + 1):
-        if cells is None:  # nothing was split at the previous level
-            break
-        cells = _certify_level(run, cells, level, leaves)
-        bar.update(1)
-    bar.close()
-    return _certificate(run, leaves)
+    # The run's clock counts the earlier sessions of a resumed run (the levels on disk).
+    run.t0 -= max((float(v["elapsed"]) for v in store.levels.values()), default=0.0)
+    last = 0
+    try:
+        for level in range(run.levels + 1):
+            last = level
+            if not store.complete(level):
+                info = _decide_level(run, store, level, scheduler, progress)
+                info["elapsed"] = run.elapsed()
+                store.finish_level(level, info)
+            info = store.levels[str(level)]
+            run.evaluated = int(info["evaluated"])
+            bar.update(1)
+            n_split = int(info["split"])
+            if n_split == 0:
+                break
+            if run.evaluated + n_split * 2**d > s.max_cells:
+                run.stopped_early = True
+                break
+            if s.time_budget is not None and run.elapsed() > s.time_budget:
+                run.out_of_time = True
+                break
+    finally:
+        bar.close()
+    return last
 
 
-@dataclass
-class _Run:
-    """One certification: its resolved constants, grid and bookkeeping."""
-
-    scene: Scene
-    nominal: LyapunovPolicy
-    s: CertifySettings
-    t0: float  # perf_counter at the start (s)
-    dt: float  # s
-    eps: float
-    goal_radius: float  # m
-    n_base: NDArray[np.int64]  # (d,) base grid cells per axis
-    levels: int  # splits of the finest (boundary) cells
-    unit: FloatArray  # (d,) m, the side of a finest cell
-    mask_level: int
-    mask_shape: NDArray[np.int64]  # (d,) cells of the region-of-attraction mask
-    reach_depth: int
-    ivl: IntervalLyapunov
-    sd_pad: float  # m, margin on every signed distance
-    evaluated: int = 0  # cells evaluated so far
-    stopped_early: bool = False  # the max_cells budget stopped the splitting
-    out_of_time: bool = False  # the time budget stopped the splitting
-
-    @classmethod
-    def start(
-        cls, policy: Policy, scene: Scene, settings: CertifySettings | None, overrides: Any
-    ) -> _Run:
-        """Check the input and resolve the settings and the grids."""
-        t0 = time.perf_counter()
-        nominal = _nominal(policy)
-        if nominal.dimension != scene.dimension:
-            raise CertificateError(
-                f"the policy is {nominal.dimension}D but scene {scene.name!r} is {scene.dimension}D"
-            )
-        s = certify_settings(settings, **overrides)
-        extent = scene.upper - scene.lower
-        base_size = scene.scale / 16.0 if s.cell_size is None else float(s.cell_size)
-        n_base = np.maximum(1, np.ceil(extent / base_size - 1e-9)).astype(np.int64)  # (d,)
-        levels = s.depth + s.boundary_depth  # boundary cells split further than the others
-        mask_level = _mask_level(n_base, s.depth)
-        return cls(
-            scene=scene,
-            nominal=nominal,
-            s=s,
-            t0=t0,
-            dt=float(scene.evaluation.dt if s.dt is None else s.dt),
-            eps=float(nominal.settings.epsilon if s.epsilon is None else s.epsilon),
-            goal_radius=float(
-                scene.evaluation.tolerance if s.goal_radius is None else s.goal_radius
-            ),
-            n_base=n_base,
-            levels=levels,
-            unit=extent / (n_base * 2**levels),
-            mask_level=mask_level,
-            mask_shape=n_base * 2**mask_level,
-            reach_depth=s.depth if s.reach_depth is None else min(s.reach_depth, s.depth),
-            ivl=IntervalLyapunov(nominal, s.chunk),
-            sd_pad=1e-9 * scene.scale,
-        )
-
-    def base_cells(self) -> _Cells:
-        """The base grid as integer corners on the finest grid, without inherited proofs."""
-        d = self.scene.dimension
-        axes = [np.arange(n) for n in self.n_base]
-        idx = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, d) * 2**self.levels
-        return _Cells(idx, np.zeros(len(idx), dtype=bool), np.tile(_NO_V, (len(idx), 1)))
-
-    def elapsed(self) -> float:
-        return time.perf_counter() - self.t0
+def _level_inputs(run: _Run, store: RunStore, level: int) -> Iterator[_Cells]:
+    """The cells of ``level`` in batches of at most ``cell_batch``: the base grid, or the
+    children of the split cells of the level before (read batch by batch from the store)."""
+    b = run.s.cell_batch
+    if level == 0:
+        base = run.base_cells()
+        for i in range(0, len(base), b):
+            yield base.part(i, i + b)
+        return
+    for rows in store.batches(level - 1):
+        kids = children(rows, run.scene.dimension)
+        for i in range(0, len(kids), b):
+            yield kids.part(i, i + b)
 
 
-def _nominal(policy: Policy) -> LyapunovPolicy:
-    inner = policy.nominal
-    if not isinstance(inner, LyapunovPolicy):
-        raise CertificateError(
-            f"certify needs a Lyapunov network policy (kind 'lyapunov'), got {policy.kind!r}"
-        )
-    return inner
+def _decide_level(
+    run: _Run, store: RunStore, level: int, scheduler: Any, progress: bool
+) -> dict[str, Any]:
+    """Decide the batches of ``level`` not on disk yet, writing each as it arrives; returns the
+    level's record (batches, cells, splits, cells evaluated so far)."""
+    todo: list[tuple[int, int, _Cells]] = []
+    n_batches = n_cells = 0
+    for k, cells in enumerate(_level_inputs(run, store, level)):
+        n_batches, n_cells = k + 1, n_cells + len(cells)
+        if not store.has(level, k):
+            todo.append((level, k, cells))
+
+    def write(result: dict[str, Any]) -> None:
+        store.write(int(result["level"]), int(result["k"]), result)
+        result.clear()  # the rows are on disk: do not keep them in the results list
+
+    if todo:
+        init_args = (_lean(run.nominal), run.scene, run.s)
+        run_parallel(
+            _worker_run, init_args, _decide_item, todo, scheduler=scheduler, state=run,
+            on_result=write, progress=progress, desc=f"level {level}", unit="batch",
+        )  # fmt: skip
+    n_split = 0
+    for rows in store.batches(level, n_batches):
+        n_split += int(rows["split"].sum())
+    return {
+        "batches": n_batches,
+        "cells": n_cells,
+        "split": n_split,
+        "evaluated": run.evaluated + n_cells,
+    }
 
 
-def _mask_level(n_base: NDArray[np.int64], depth: int) -> int:
-    """The level of the region-of-attraction mask: ``depth``, or the deepest level that keeps
-    the mask within :data:`MASK_CELLS` (3D); a coarser mask can only lower ρ."""
-    level = depth
-    while level > 0 and int(np.prod(n_base * 2**level)) > MASK_CELLS:
-        level -= 1
-    if int(np.prod(n_base * 2**level)) > MASK_CELLS:
-        raise CertificateError(
-            f"the base grid {n_base.tolist()} is too fine for the region-of-attraction mask "
-            f"({MASK_CELLS} cells); raise cell_size"
-        )
-    return level
+def _lean(policy: LyapunovPolicy) -> LyapunovPolicy:
+    """A copy of ``policy`` without its training state (what a worker needs is the network)."""
+    import copy
+
+    lean = copy.copy(policy)
+    lean.training_state = None
+    lean.info = {}
+    return lean
 
 
-@dataclass
-class _Cells:
-    """The cells of one level: integer corners (N, d) on the finest grid, whether the parent
-    was certified (N,) and the parent's V bounds (N, 2) (:data:`_NO_V` without one)."""
-
-    idx: NDArray[np.int64]
-    inherit: NDArray[np.bool_]
-    inherit_v: FloatArray
+def _worker_run(policy: LyapunovPolicy, scene: Scene, s: CertifySettings) -> _Run:
+    """A worker's state: the run's constants rebuilt from its inputs."""
+    return _Run.start(policy, scene, s)
 
 
-@dataclass
-class _Decided:
-    """What one level decided about its cells (every array has one row per cell)."""
-
-    cells: _Cells
-    size: int  # side in finest units
-    x_lo: FloatArray  # (N, d) m
-    x_hi: FloatArray  # (N, d) m
-    centre: FloatArray  # (N, d) m
-    near: FloatArray  # (N,) m, least distance of a point of the cell from the goal
-    status: NDArray[np.int64]  # (N,) codes of STATUSES
-    v_lo: FloatArray  # (N,) bounds of V (NaN: not computed yet)
-    v_hi: FloatArray
-    reach_lo: FloatArray  # (N, d) m, a box that holds every successor x + dt·π(x)
-    reach_hi: FloatArray
-    check: NDArray[np.intp]  # the cells whose centre was evaluated
-    nonpos: NDArray[np.bool_]  # (len(check),) the centre has V ≤ 0
+def _decide_item(run: _Run, item: tuple[int, int, _Cells]) -> dict[str, Any]:
+    level, k, cells = item
+    rows = decide_batch(run, level, cells)
+    return rows | {"level": level, "k": k}
 
 
-def _certify_level(run: _Run, cells: _Cells, level: int, leaves: _Leaves) -> _Cells | None:
-    """Decide one level's cells, keep its leaves; the children to decide next (None: done)."""
-    dec = _decide(run, cells, level)
-    split = _splits(run, dec, level)
-    _keep_leaves(run, dec, ~split, leaves)
-    if not split.any():
-        return None
-    return _children(dec, split, run.scene.dimension)
+def _cell_bound(run: _Run) -> int:
+    """The most cells a run can evaluate: every cell of every level, or ``max_cells``."""
+    base = int(np.prod(run.n_base))
+    per = 2**run.scene.dimension
+    full = base * sum(per**lv for lv in range(run.levels + 1))
+    return max(base, min(full, run.s.max_cells))
 
 
-def _decide(run: _Run, cells: _Cells, level: int) -> _Decided:
-    """Free/blocked/boundary/goal by the signed distance, then the cell bounds on the free
-    cells, inherited proofs, and the point checks that refute a cell."""
+#: Bytes per leaf of the final assembly (corners, boxes, bounds, reach boxes and their copies).
+LEAF_BYTES = 480
+#: Bytes per cell of the region-of-attraction mask (difference array, cumulative sums, image).
+MASK_BYTES = 40
+#: Bytes of the interpreter, NumPy and the network's import (measured: about 300 MB).
+BASE_BYTES = 350e6
+
+
+def memory_estimate(run: _Run) -> float:
+    """An upper estimate (bytes) of the run's peak memory: the leaves and a level's input cells
+    (at most the cells the run can evaluate), the mask, one batch's rows and children, and the
+    temporaries of one pass of ``chunk`` boxes through the network's bounds."""
+    d = run.scene.dimension
+    width = max(w.shape[1] for w, _ in run.nominal.net.layers())
+    columns = 2 * (1 + d + d * (d + 1) // 2)  # value, gradient and Hessian, centre and radius
+    work = 8 * 8 * run.s.chunk * width * columns  # a layer's arrays and their temporaries
+    batch = 4 * 8 * (6 * d + 12) * run.s.cell_batch * 2**d  # a batch's rows and children
+    cells = (LEAF_BYTES + 8 * (d + 3)) * _cell_bound(run)
+    mask = MASK_BYTES * float(np.prod(run.mask_shape))
+    return float(BASE_BYTES + cells + mask + work + batch)
+
+
+def _certificate(run: _Run, store: RunStore, last: int) -> Certificate:
+    """The :class:`Certificate` of the leaves on disk, with ρ and the run's bookkeeping; the
+    split cells of ``last`` (where the budget stopped the splitting) are leaves too."""
     scene, s = run.scene, run.s
-    size = 2 ** (run.levels - level)
-    x_lo = scene.lower + cells.idx * run.unit
-    x_hi = x_lo + size * run.unit
-    n = len(cells.idx)
-    run.evaluated += n
-    centre = 0.5 * (x_lo + x_hi)
-    half_diag = 0.5 * float(np.linalg.norm(size * run.unit))
-    sd = scene.min_distance(centre) if scene.obstacles else np.full(n, np.inf)
-    free = sd - half_diag - run.sd_pad >= scene.safety_distance
-    blocked = sd + half_diag + run.sd_pad < scene.safety_distance
-    near, far = _norm_bounds(x_lo - scene.goal, x_hi - scene.goal)
-    in_goal = free & (far <= run.goal_radius)
-    # A child of a certified cell is certified (the proof covered it) and free.
-    free |= cells.inherit
-    in_goal &= ~cells.inherit
-    status = np.full(n, UNDECIDED)
-    status[blocked] = BLOCKED
-    status[~free & ~blocked] = BOUNDARY
-    status[in_goal] = GOAL
-    v_lo, v_hi = np.full(n, np.nan), np.full(n, np.nan)
-    reach_lo, reach_hi = x_lo.copy(), x_hi.copy()
-    ev = np.flatnonzero(free & ~in_goal)  # the cells whose conditions are decided here
-    # The bounds work in batches of cell_batch cells: memory stays bounded at any depth.
-    for i in range(0, len(ev), s.cell_batch):
-        e = ev[i : i + s.cell_batch]
-        cb = _cell_bounds(
-            s.bound, run.ivl, run.nominal, x_lo[e], x_hi[e], run.dt, run.eps, s.pieces
-        )
-        v_lo[e] = np.maximum(cb.v_lo, cells.inherit_v[e, 0])
-        v_hi[e] = np.minimum(cb.v_hi, cells.inherit_v[e, 1])
-        reach_lo[e] += cb.step_lo
-        reach_hi[e] += cb.step_hi
-        status[e[(cb.v_lo > 0) & (cb.decrease < 0)]] = CERTIFIED
-    status[cells.inherit] = CERTIFIED
-    open_ = np.flatnonzero(status == UNDECIDED)
-    check = open_[np.linalg.norm(centre[open_] - scene.goal, axis=1) > run.goal_radius]
-    nonpos, nodec = _point_check(run.nominal, centre[check], run.dt, run.eps)
-    status[check[nonpos | nodec]] = REFUTED
-    return _Decided(
-        cells, size, x_lo, x_hi, centre, near, status, v_lo, v_hi, reach_lo, reach_hi, check, nonpos
-    )
-
-
-def _splits(run: _Run, dec: _Decided, level: int) -> NDArray[np.bool_]:
-    """(N,) the cells to split: undecided and refuted ones above ``depth``, boundary ones above
-    ``depth + boundary_depth``, certified ones whose reach box may leave F above
-    ``reach_depth``; none once ``max_cells`` or ``time_budget`` is spent."""
-    scene, s, status = run.scene, run.s, dec.status
-    decided = (status == UNDECIDED) | (status == REFUTED)
-    split = (decided & (level < s.depth)) | ((status == BOUNDARY) & (level < run.levels))
-    if level < run.reach_depth:
-        # Certified cells whose reach box leaves the limits or is not proven free are split
-        # too: smaller cells have tighter reach boxes, and ρ depends on what they meet.
-        cert = np.flatnonzero(status == CERTIFIED)
-        r_lo, r_hi = dec.reach_lo[cert], dec.reach_hi[cert]
-        exits = np.any(r_lo < scene.lower, axis=1) | np.any(r_hi > scene.upper, axis=1)
-        if scene.obstacles:
-            r_hd = 0.5 * np.linalg.norm(r_hi - r_lo, axis=1)
-            clearance = scene.min_distance(0.5 * (r_lo + r_hi)) - r_hd - run.sd_pad
-            exits |= clearance < scene.safety_distance
-        split[cert[exits]] = True
-    d = scene.dimension
-    if split.any() and run.evaluated + int(split.sum()) * 2**d > s.max_cells:
-        split[:] = False
-        run.stopped_early = True
-    if split.any() and s.time_budget is not None and run.elapsed() > s.time_budget:
-        split[:] = False
-        run.out_of_time = True
-    return split
-
-
-#: The per-leaf columns of :class:`_Leaves`: corners, sizes, statuses, V bounds, reach boxes.
-_LEAF_KEYS = ("idx", "size", "status", "vlo", "vhi", "rlo", "rhi")
-
-
-@dataclass
-class _Leaves:
-    """The leaves kept so far, one array per level, and the refuted leaves' centres."""
-
-    parts: dict[str, list[Any]] = field(default_factory=lambda: {k: [] for k in _LEAF_KEYS})
-    cex_points: list[FloatArray] = field(default_factory=list)
-    cex_kinds: list[NDArray[np.str_]] = field(default_factory=list)
-
-    def column(self, key: str) -> Any:
-        return np.concatenate(self.parts[key])
-
-
-def _keep_leaves(run: _Run, dec: _Decided, keep: NDArray[np.bool_], leaves: _Leaves) -> None:
-    """Record the cells of ``keep`` as leaves: undecided leaves meeting the goal ball become
-    goal cells, leaves without V bounds get them, refuted leaves give counterexamples."""
-    status, v_lo, v_hi = dec.status, dec.v_lo, dec.v_hi
-    status[keep & (status == UNDECIDED) & (dec.near <= run.goal_radius)] = GOAL
-    bare = np.flatnonzero(keep & np.isnan(v_lo))  # leaves without V bounds yet
-    if len(bare):
-        _, v_lo[bare], v_hi[bare], _, _ = _taylor_value(run.ivl, dec.x_lo[bare], dec.x_hi[bare])
-    ref_leaf = keep & (status == REFUTED)
-    if ref_leaf.any():
-        pos = np.flatnonzero(ref_leaf)
-        nonpos = dec.nonpos[np.searchsorted(dec.check, pos)]
-        kinds = np.where(nonpos, "nonpositive", "no_decrease")
-        leaves.cex_points.append(dec.centre[pos])
-        leaves.cex_kinds.append(np.asarray(kinds, dtype=np.str_))
-    parts = leaves.parts
-    parts["idx"].append(dec.cells.idx[keep])
-    parts["size"].append(np.full(int(keep.sum()), dec.size))
-    parts["status"].append(status[keep])
-    parts["vlo"].append(v_lo[keep])
-    parts["vhi"].append(v_hi[keep])
-    parts["rlo"].append(dec.reach_lo[keep])
-    parts["rhi"].append(dec.reach_hi[keep])
-
-
-def _children(dec: _Decided, split: NDArray[np.bool_], d: int) -> _Cells:
-    """The 2^d children of each split cell; those of a certified cell inherit its V bounds."""
-    half = dec.size // 2
-    offsets = np.array(list(itertools.product((0, half), repeat=d)))  # (2^d, d)
-    idx = (dec.cells.idx[split][:, None, :] + offsets[None]).reshape(-1, d)
-    inherit = np.repeat(dec.status[split] == CERTIFIED, 2**d)
-    parent_v = np.stack([dec.v_lo[split], dec.v_hi[split]], 1)
-    inherit_v = np.repeat(np.where(inherit[:: 2**d, None], parent_v, _NO_V), 2**d, axis=0)
-    return _Cells(idx, inherit, inherit_v)
-
-
-def _certificate(run: _Run, leaves: _Leaves) -> Certificate:
-    """The :class:`Certificate` of the leaves, with ρ and the run's bookkeeping."""
-    scene, s, d = run.scene, run.s, run.scene.dimension
-    l_idx = leaves.column("idx")
-    l_size = leaves.column("size")
-    status = leaves.column("status").astype(np.int64)
-    v_lo = leaves.column("vlo")
-    reach = (leaves.column("rlo"), leaves.column("rhi"))
+    cols: dict[str, list[Any]] = {
+        k: [] for k in ("idx", "size", "status", "vlo", "vhi", "rlo", "rhi", "kind")
+    }
+    for level in range(last + 1):
+        for rows in store.batches(level):
+            keep = ~rows["split"]
+            if level == last and rows["split"].any():
+                leaf_rows(run, rows, rows["split"])
+                keep[:] = True
+            for key in ("idx", "status", "vlo", "vhi", "rlo", "rhi", "kind"):
+                cols[key].append(rows[key][keep])
+            cols["size"].append(np.full(int(keep.sum()), int(rows["size"])))
+    l_idx, l_size = np.concatenate(cols["idx"]), np.concatenate(cols["size"])
+    status = np.concatenate(cols["status"]).astype(np.int64)
+    v_lo, kind = np.concatenate(cols["vlo"]), np.concatenate(cols["kind"])
+    reach = (np.concatenate(cols["rlo"]), np.concatenate(cols["rhi"]))
     lower = scene.lower + l_idx * run.unit
     upper = lower + l_size[:, None] * run.unit
     factor = 2 ** (run.levels - run.mask_level)  # finest units per mask cell
     m_lo = l_idx // factor
     m_hi = -(-(l_idx + l_size[:, None]) // factor)  # rounded outwards
     rho, rho_sub = region_levels(run.ivl, scene, m_lo, m_hi, status, v_lo, reach, run.mask_shape)
-    cex = leaves.cex_points
+    ref = (status == REFUTED) & (kind >= 0)
+    open_ = (status == REFUTED) | (status == UNDECIDED)
+    rho_free = max(float(v_lo[open_].min()), 0.0) if open_.any() else math.inf
     return Certificate(
         lower=lower,
         upper=upper,
         status=status,
         value_lower=v_lo,
-        value_upper=leaves.column("vhi"),
-        counterexamples=np.concatenate(cex) if cex else np.zeros((0, d)),
-        counterexample_kinds=(
-            np.concatenate(leaves.cex_kinds) if cex else np.zeros(0, dtype=np.str_)
-        ),
+        value_upper=np.concatenate(cols["vhi"]),
+        counterexamples=0.5 * (lower[ref] + upper[ref]),
+        counterexample_kinds=np.asarray(CEX_KINDS, dtype=np.str_)[kind[ref]],
         rho=rho,
         rho_sublevel=rho_sub,
+        rho_free=rho_free,
         goal=np.asarray(scene.goal, dtype=np.float64).copy(),
         scene_name=scene.name,
         settings=settings_dict(s)
@@ -445,6 +444,7 @@ def _certificate(run: _Run, leaves: _Leaves) -> Certificate:
         info={
             "condition": "discrete decrease V(x + dt·π(x)) <= (1 − ε)V(x) of the nominal policy",
             "bound": s.bound,
+            "linear": linear_mode(s.linear, scene.dimension),
             "cells_evaluated": run.evaluated,
             "stopped_at_max_cells": run.stopped_early,
             "stopped_at_time_budget": run.out_of_time,
@@ -453,6 +453,7 @@ def _certificate(run: _Run, leaves: _Leaves) -> Certificate:
             "base_grid": run.n_base.tolist(),
             "mask_grid": run.mask_shape.tolist(),
             "goal_reach_radius": _goal_reach(lower, upper, status, scene.goal),
+            "memory_estimate_gb": memory_estimate(run) / 1e9,
         },
     )
 

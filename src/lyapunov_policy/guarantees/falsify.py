@@ -58,6 +58,10 @@ class FalsifySettings(Settings):
     grid_step: float | None = None  # m; None: the scene's dense start grid step
     goal_radius: float | None = None  # m, points this close to the goal are skipped; None: tol
     critical_tolerance: float = 1e-2  # ‖∂V/∂u‖ below this is a critical point (‖∂‖u‖/∂u‖ = 1)
+    # which critical points count: "any" (minima, saddles, maxima) or "minimum" (only local
+    # minima of V: the finite-difference Hessian there is positive definite). A saddle is where
+    # the flows round the two sides of an obstacle part; only a minimum traps a rollout
+    critical: Literal["any", "minimum"] = "any"
     dt: float | None = None  # s, the Euler step of the decrease check; None: scene dt
     epsilon: float | None = None  # required relative decrease per step; None: the model's ε
     adversarial_starts: int = 32  # worst grid points refined per objective (0: no search)
@@ -68,6 +72,9 @@ class FalsifySettings(Settings):
     rollout_steps: int | None = None  # None: scene.evaluation.steps
     dedup: float | None = None  # m, counterexamples closer than this merge; None: grid_step/2
     seed: int = 0  # jitter of the adversarial starts and the rollout subsample
+    # the kinds searched for: a pointwise objective not named is neither checked nor searched,
+    # and no rollout is run unless a rollout kind (stuck, left_limits, collided) is named
+    kinds: tuple[CounterexampleKind, ...] = KINDS
 
     def validate(self) -> None:
         self.positive("grid_step", "dt", allow_none=True)
@@ -87,10 +94,15 @@ class FalsifySettings(Settings):
         for name in ("max_rollouts", "rollout_steps"):
             v = getattr(self, name)
             self.require(v is None or v >= 1, f"{name} must be >= 1 or None, got {v}")
+        self.require(len(self.kinds) > 0, f"kinds must be some of {KINDS}, got {self.kinds}")
 
 
 def falsify_settings(base: FalsifySettings | None = None, **overrides: Any) -> FalsifySettings:
-    """Build and check :class:`FalsifySettings` (a bad value raises ``SettingsError``)."""
+    """Build and check :class:`FalsifySettings` (a bad value raises ``SettingsError``).
+
+    ``kinds`` may hold any ``str`` (NumPy strings too)."""
+    if overrides.get("kinds") is not None:
+        overrides["kinds"] = tuple(str(k) for k in overrides["kinds"])
     return build_settings(FalsifySettings, base, **overrides)
 
 
@@ -222,6 +234,19 @@ class _Checks:
         _, g = self.vg(x)
         return np.linalg.norm(g, axis=1) * self.scale
 
+    def is_minimum(self, x: FloatArray) -> NDArray[np.bool_]:
+        """(B,) True where the Hessian of V at x (B, d), by central differences of ∇V at
+        1e-4·scale, is positive definite (a local minimum, not a saddle or a maximum)."""
+        if len(x) == 0:
+            return np.zeros(0, dtype=bool)
+        b, d = x.shape
+        h = 1e-4 * self.scale
+        shifts = np.concatenate([np.eye(d) * h, -np.eye(d) * h])  # (2d, d)
+        _, g = self.vg((x[:, None, :] + shifts[None]).reshape(-1, d))
+        g = g.reshape(b, 2 * d, d)
+        hess = (g[:, :d] - g[:, d:]) / (2 * h)  # (B, d, d), row i: ∂∇V/∂x_i
+        return np.asarray(np.linalg.eigvalsh(0.5 * (hess + hess.transpose(0, 2, 1)))[:, 0] > 0)
+
     def decrease(self, x: FloatArray) -> FloatArray:
         """V(x + dt π(x))/V(x) − (1 − ε) (B,): > 0 is a counterexample (NaN where V ≤ 0: that
         point is a "nonpositive" counterexample instead)."""
@@ -299,14 +324,14 @@ def falsify(
     grid = _free_grid(scene, step, goal_radius)
     found = _point_search(checks, scene, grid, s, rng, step, goal_radius)
     n_roll = 0
-    if s.rollouts:
+    if s.rollouts and set(s.kinds) & set(_ROLLOUT_KINDS):
         modulated = (
             policy if isinstance(policy, ModulatedPolicy) else ModulatedPolicy(policy, scene)
         )
         rows, n_roll = _rollout_search(modulated, scene, grid, s, rng, dt)
         found += rows
     radius = s.grid_step / 2 if s.dedup is None and s.grid_step else s.dedup
-    result = _merge(found, step / 2 if radius is None else radius, scene.dimension)
+    result = _merge(found, step / 2 if radius is None else radius, scene.dimension, s.kinds)
     points = result["points"]
     return Falsification(
         **result,
@@ -354,8 +379,10 @@ def _point_search(
     ]
     found: list[_Found] = []
     for kind, f, bad in objectives:
+        if kind not in s.kinds:
+            continue
         m = f(grid)
-        hit = bad(m)
+        hit = _hits(checks, s, kind, grid, bad(m))
         found.append((kind, grid[hit], m[hit], "grid", grid[hit]))
         if s.adversarial_starts and s.adversarial_steps:
             worst = np.argsort(m, kind="stable")[: s.adversarial_starts]
@@ -363,9 +390,21 @@ def _point_search(
             x0, _ = _project(scene, grid[worst], x0, goal_radius)
             x = _descend(scene, f, x0, s.adversarial_steps, s.step_fraction * step, goal_radius)
             mx = f(x)
-            hit = bad(mx)
+            hit = _hits(checks, s, kind, x, bad(mx))
             found.append((kind, x[hit], mx[hit], "adversarial", x[hit]))
     return found
+
+
+def _hits(
+    checks: _Checks, s: FalsifySettings, kind: str, x: FloatArray, bad: NDArray[np.bool_]
+) -> NDArray[np.bool_]:
+    """``bad`` (B,), less the critical points that are not minima when ``s.critical`` asks
+    for minima only."""
+    if kind != "critical" or s.critical == "any" or not bad.any():
+        return bad
+    keep = bad.copy()
+    keep[bad] = checks.is_minimum(x[bad])
+    return keep
 
 
 def _rollout_search(
@@ -394,12 +433,15 @@ def _rollout_search(
     return found, len(starts)
 
 
-def _merge(found: list[_Found], radius: float, d: int) -> dict[str, Any]:
+def _merge(
+    found: list[_Found], radius: float, d: int, wanted: tuple[str, ...] = KINDS
+) -> dict[str, Any]:
     """The fields points, kinds, margins, sources and final of a :class:`Falsification`: the
-    batches of each kind in :data:`KINDS` order, pointwise kinds deduplicated at ``radius``."""
+    batches of each kind of ``wanted`` in :data:`KINDS` order, pointwise kinds deduplicated at
+    ``radius``."""
     sign = {"no_decrease": -1.0}  # its objective was minimised as −margin
     pts, kinds, margins, sources, finals = [], [], [], [], []
-    for kind in KINDS:
+    for kind in (k for k in KINDS if k in wanted):
         rows = [r for r in found if r[0] == kind and len(r[1])]
         if not rows:
             continue

@@ -22,6 +22,17 @@ ROUNDING = 1e-12
 _TANH_PAD = 1e-15
 
 Layers = list[tuple[FloatArray, FloatArray]]
+#: Sound ranges (z_lo, z_hi) (B, n_k) of the pre-activations of every hidden layer.
+Ranges = list[tuple[FloatArray, FloatArray]]
+
+
+def _clip_range(lo: Any, hi: Any, ranges: Ranges | None, k: int) -> tuple[Any, Any]:
+    """[lo, hi] ∩ ``ranges[k]`` (both hold every pre-activation value: so does their meet)."""
+    if ranges is None:
+        return lo, hi
+    r_lo, r_hi = ranges[k]
+    new_lo = np.maximum(lo, r_lo)
+    return new_lo, np.maximum(np.minimum(hi, r_hi), new_lo)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -126,21 +137,25 @@ def interval_network(
     u_lo: FloatArray,
     u_hi: FloatArray,
     gradient: bool = True,
+    ranges: Ranges | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray | None, FloatArray | None]:
     """Sound bounds of φ (B,) and ∂φ/∂u (B, d) over boxes [u_lo, u_hi] (B, d).
 
     ``layers`` are [(W (in, out), b (out,))] float64 with tanh after every hidden layer and the
     last one linear (:meth:`LyapunovNet.layers`). Returns (φ_lo, φ_hi, ∂φ_lo, ∂φ_hi); the
     gradient bounds are None without ``gradient``. Every interval is widened outwards, so
-    φ(u) ∈ [φ_lo, φ_hi] for every u in the box despite float64 rounding.
+    φ(u) ∈ [φ_lo, φ_hi] for every u in the box despite float64 rounding. ``ranges``: sound
+    ranges (z_lo, z_hi) (B, n_k) of each hidden layer's pre-activations over the same boxes
+    (:func:`~lyapunov_policy.guarantees.crown.linear_bounds`), intersected with the intervals.
     """
     c = 0.5 * (u_lo + u_hi)
     r = np.maximum(u_hi - c, c - u_lo)
     hs: list[tuple[FloatArray, FloatArray]] = []
-    for w, b in layers[:-1]:
+    for k, (w, b) in enumerate(layers[:-1]):
         yc, yr = _affine(c, r, w, b)
-        h_lo = np.clip(np.tanh(yc - yr) - _TANH_PAD, -1.0, 1.0)
-        h_hi = np.clip(np.tanh(yc + yr) + _TANH_PAD, -1.0, 1.0)
+        z_lo, z_hi = _clip_range(yc - yr, yc + yr, ranges, k)
+        h_lo = np.clip(np.tanh(z_lo) - _TANH_PAD, -1.0, 1.0)
+        h_hi = np.clip(np.tanh(z_hi) + _TANH_PAD, -1.0, 1.0)
         hs.append((h_lo, h_hi))
         c = 0.5 * (h_lo + h_hi)
         r = np.maximum(h_hi - c, c - h_lo)
@@ -237,8 +252,9 @@ def _chain_derivatives(
 
 
 def _hessian_layer(
-    k: int, w: FloatArray, b: FloatArray, h: _MR, jac: _MR, hess: _MR, pi: Any, pj: Any
-) -> tuple[_MR, _MR, _MR]:
+    k: int, w: FloatArray, b: FloatArray, h: _MR, jac: _MR, hess: _MR, pi: Any, pj: Any,
+    ranges: Ranges | None = None,
+) -> tuple[_MR, _MR, _MR]:  # fmt: skip
     """One hidden layer of the forward pass: the midpoint-radius intervals of h_k (B, n),
     ∂h_k/∂u (B, d, n) and ∂²h_k/∂u² (B, p, n) from those of layer k − 1 (h_0 = u; k = 0
     ignores ``jac`` and ``hess``). ``pi``/``pj`` (p,): the pairs of :func:`_pairs`."""
@@ -248,8 +264,9 @@ def _hessian_layer(
     zc, zr = _mr_affine(h[0], h[1], w, aw, colsum)
     zc += b
     zr += ROUNDING * np.abs(b)
-    t_lo = np.tanh(zc - zr) - _TANH_PAD
-    t_hi = np.tanh(zc + zr) + _TANH_PAD
+    z_lo, z_hi = _clip_range(zc - zr, zc + zr, ranges, k)
+    t_lo = np.tanh(z_lo) - _TANH_PAD
+    t_hi = np.tanh(z_hi) + _TANH_PAD
     np.clip(t_lo, -1.0, 1.0, out=t_lo)
     np.clip(t_hi, -1.0, 1.0, out=t_hi)
     tanh1, tanh2 = _activation_derivatives(t_lo, t_hi)
@@ -269,13 +286,14 @@ def _hessian_layer(
 
 
 def interval_network_hessian(
-    layers: Layers, u_lo: FloatArray, u_hi: FloatArray
+    layers: Layers, u_lo: FloatArray, u_hi: FloatArray, ranges: Ranges | None = None
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """Sound bounds of φ (B,), ∂φ/∂u (B, d) and ∂²φ/∂u² (B, d, d) over boxes [u_lo, u_hi].
 
     ``layers`` as in :func:`interval_network`. Forward-mode propagation in midpoint-radius
     interval arithmetic, every radius widened for float64 rounding. Returns (φ_lo, φ_hi,
-    ∂φ_lo, ∂φ_hi, ∂²φ_lo, ∂²φ_hi); the Hessian bounds are symmetric.
+    ∂φ_lo, ∂φ_hi, ∂²φ_lo, ∂²φ_hi); the Hessian bounds are symmetric. ``ranges``: as in
+    :func:`interval_network`.
     """
     n_box, d = u_lo.shape
     pairs = _pairs(d)
@@ -286,7 +304,7 @@ def interval_network_hessian(
     jac: _MR = (np.zeros(0), np.zeros(0))
     hess: _MR = (np.zeros(0), np.zeros(0))
     for k, (w, b) in enumerate(layers[:-1]):
-        h, jac, hess = _hessian_layer(k, w, b, h, jac, hess, pi, pj)
+        h, jac, hess = _hessian_layer(k, w, b, h, jac, hess, pi, pj, ranges)
     w_out, b_out = layers[-1]
     aw = np.abs(w_out)
     colsum = aw.sum(axis=0)

@@ -13,19 +13,22 @@ with trajectory optimization in the role of the teacher:
 4. retrain from the current weights (:func:`~lyapunov_policy.learning.lyapunov.fit_lyapunov` with
    ``resume_from`` and ``epochs`` epochs) on the old plus the new demonstrations;
 
-until the falsifier finds nothing (``"clean"``), no new demonstration could be added
-(``"no_new_demonstrations"``) or a budget (``rounds``, ``time_budget``) is spent (``"budget"``).
+until the falsifier finds no counterexample of the ``kinds`` that seed demonstrations
+(``"clean"``), no new demonstration could be added (``"no_new_demonstrations"``) or a budget
+(``rounds``, ``time_budget``) is spent (``"budget"``).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from lyapunov_policy.avoidance.modulation import ModulatedPolicy
 from lyapunov_policy.demos.dataset import Demonstrations
 from lyapunov_policy.demos.trajopt import StartError, TrajOptSettings, plan_demonstration
 from lyapunov_policy.errors import RefineError
@@ -38,6 +41,7 @@ from lyapunov_policy.guarantees.falsify import (
     falsify_settings,
 )
 from lyapunov_policy.learning.lyapunov import LyapunovPolicy, fit_lyapunov
+from lyapunov_policy.numerics import unit_rows
 from lyapunov_policy.scene.scene import Scene
 from lyapunov_policy.settings import Settings, build_settings, settings_dict
 
@@ -54,6 +58,12 @@ class RefineSettings(Settings):
     cluster_step: float | None = None  # m, grid of the clustering; None: the demo grid step / 2
     epochs: int = 300  # retraining epochs per round (from the current weights)
     kinds: tuple[CounterexampleKind, ...] = KINDS  # kinds that seed new demonstrations
+    # also plan from where the stuck runs ended (the trap itself, backed off against the
+    # nominal flow until it is a valid start), not only from their starts
+    from_ends: bool = False
+    # return the policy (and dataset) of the round with the fewest counterexamples of kinds
+    # (the input policy when no round improved on it; ties: the later round), not the last
+    keep_best: bool = False
     seed: int = 0  # training seed of every round
 
     def validate(self) -> None:
@@ -90,10 +100,12 @@ class RefineResult:
     final: Falsification
     wall_time: float  # s
     settings: dict[str, Any] = field(default_factory=dict)
+    kept_round: int | None = None  # the round whose policy is returned (0: the input policy)
 
     @property
     def demonstrations_added(self) -> int:
-        return int(sum(r["planned"] for r in self.rounds))
+        """Demonstrations added to the returned dataset."""
+        return int(sum(r["planned"] for r in self.rounds[: self.kept_round]))
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -102,6 +114,7 @@ class RefineResult:
             "final_counterexamples": self.final.counts(),
             "demonstrations_added": self.demonstrations_added,
             "demonstrations": self.demos.n_trajectories,
+            "kept_round": self.kept_round,
             "wall_time": self.wall_time,
             "settings": self.settings,
         }
@@ -147,13 +160,19 @@ def refine(
     falsify_with: FalsifySettings | dict[str, Any] | None = None,
     trajopt: TrajOptSettings | None = None,
     progress: bool = False,
+    modulation: Mapping[str, Any] | None = None,
+    first: Falsification | None = None,
     **overrides: Any,
 ) -> RefineResult:
     """Refine ``policy`` on ``scene`` by counterexample-guided demonstrations (module docstring).
 
     ``demos`` are the demonstrations ``policy`` was trained on (the new ones are appended;
     their goal must be the policy's). ``falsify_with``: :class:`FalsifySettings` (or a dict of
-    overrides) for every falsification; ``trajopt``: settings of the new trajectory
+    overrides) for every falsification; ``modulation``: the
+    :class:`~lyapunov_policy.avoidance.settings.ModulationSettings` overrides of the
+    falsifier's rollouts (None: the falsifier's default ``ModulatedPolicy(policy, scene)``);
+    ``first``: the falsification of ``policy`` with those settings when the caller already
+    has it (it replaces the first search); ``trajopt``: settings of the new trajectory
     optimizations. ``settings``/``overrides``: :class:`RefineSettings`. Raises
     :class:`RefineError` for a policy, scene and demonstrations that do not fit together, and
     :class:`~lyapunov_policy.errors.SettingsError` for a bad setting.
@@ -167,31 +186,46 @@ def refine(
         else falsify_settings(falsify_with)
     )
     loop = _Loop(scene, demos, s, trajopt, progress, t0)
+
+    def search(p: LyapunovPolicy) -> Falsification:
+        target = p if modulation is None else ModulatedPolicy(p, scene, **dict(modulation))
+        return falsify(target, scene, fs)
+
     current = policy
-    found = falsify(current, scene, fs)
+    found = search(current) if first is None else first
+    best = (len(found.of_kind(*s.kinds)), 0, current, loop.demos, found)  # (count, round, …)
     stalled = False  # a round could not plan any new demonstration
     for k in range(s.rounds):
-        if not found.found or loop.out_of_time():
+        if not len(found.of_kind(*s.kinds)) or loop.out_of_time():
             break
-        row = _plan_round(loop, found, k + 1)
+        row = _plan_round(loop, found, k + 1, current)
         if row["planned"] == 0:
             row.update(train_status="skipped", time=loop.elapsed())
             loop.rows.append(row)
             stalled = True
             break
         current, train_status = _retrain(loop, current)
-        found = falsify(current, scene, fs)
+        found = search(current)
         row.update(train_status=train_status, after=found.counts(), time=loop.elapsed())
         loop.rows.append(row)
-    status = "no_new_demonstrations" if stalled else "budget" if found.found else "clean"
+        if len(found.of_kind(*s.kinds)) <= best[0]:
+            best = (len(found.of_kind(*s.kinds)), k + 1, current, loop.demos, found)
+    kept = len(loop.rows) if not s.keep_best else best[1]
+    if s.keep_best:
+        _, _, current, kept_demos, found = best
+    else:
+        kept_demos = loop.demos
+    left = len(found.of_kind(*s.kinds))
+    status = "no_new_demonstrations" if stalled else "budget" if left else "clean"
     return RefineResult(
         policy=current,
-        demos=loop.demos,
+        demos=kept_demos,
         status=status,
         rounds=loop.rows,
         final=found,
         wall_time=loop.elapsed(),
         settings=settings_dict(s) | {"falsify": settings_dict(fs), "cluster_step": loop.step},
+        kept_round=kept,
     )
 
 
@@ -239,11 +273,33 @@ class _Loop:
         return self.s.time_budget is not None and self.elapsed() >= self.s.time_budget
 
 
-def _plan_round(loop: _Loop, found: Falsification, number: int) -> dict[str, Any]:
-    """Plan demonstrations from the clustered free counterexamples of the chosen kinds and
-    append the verified ones (and, when any, rebuild ``loop.demos``); the round's report row."""
+def backed_off_ends(scene: Scene, policy: LyapunovPolicy, ends: FloatArray) -> FloatArray:
+    """Valid starts (n ≤ N, d) near the ends (N, d) of stuck runs: each end moved against the
+    nominal flow −∇V/‖∇V‖ (which pushes a stuck run into the obstacle it rests on) in steps of
+    d_safe/2, up to 20 steps, to the first point that is free (``scene.is_free``); ends with
+    no such point are dropped."""
+    if len(ends) == 0:
+        return np.zeros((0, scene.dimension))
+    away = -unit_rows(np.asarray(policy.batch_velocity(ends), dtype=np.float64))  # (N, d)
+    k = np.arange(1, 21, dtype=np.float64)[None, :, None] * (0.5 * scene.safety_distance)
+    cand = ends[:, None, :] + k * away[:, None, :]  # (N, 20, d)
+    free = scene.is_free(cand.reshape(-1, scene.dimension)).reshape(len(ends), -1)
+    keep = free.any(axis=1)
+    first = np.argmax(free, axis=1)
+    return cand[np.flatnonzero(keep), first[keep]]
+
+
+def _plan_round(
+    loop: _Loop, found: Falsification, number: int, policy: LyapunovPolicy
+) -> dict[str, Any]:
+    """Plan demonstrations from the clustered free counterexamples of the chosen kinds (and
+    the backed-off ends of the stuck runs, with ``from_ends``) and append the verified ones
+    (and, when any, rebuild ``loop.demos``); the round's report row."""
     scene, s, demos = loop.scene, loop.s, loop.demos
     pts = found.points[np.isin(found.kinds, s.kinds)]
+    if s.from_ends and "stuck" in s.kinds:
+        ends = backed_off_ends(scene, policy, found.final[found.kinds == "stuck"])
+        pts = np.concatenate([pts, ends])
     free = scene.is_free(pts) if len(pts) else np.zeros(0, dtype=bool)
     pts = pts[free]
     priority = -np.linalg.norm(pts - scene.goal, axis=1)  # start from the nearest

@@ -17,6 +17,7 @@ import numpy as np
 
 from lyapunov_policy.demos.dataset import Demonstrations
 from lyapunov_policy.policy import SpeedProfile
+from lyapunov_policy.policy.speed import MAX_LEARNED_LAYERS, MAX_LEARNED_WIDTH
 from lyapunov_policy.settings import Settings
 
 
@@ -26,12 +27,31 @@ class SpeedSettings(Settings):
 
     max_speed: float | None = None  # m/s; None: the scene's velocity limit, else demo speeds
     taper_radius: float | None = None  # m; None: 5% of the scene / demonstration extent
+    # learn the speed along the path from the demonstrations (learning.learned_speed)
+    learned_speed: bool = False
+    learned_speed_hidden: tuple[int, ...] = (32, 32)  # hidden widths of the speed network σ
+    learned_speed_steps: int = 1500  # full-batch Adam steps
+    learned_speed_lr: float = 1e-2  # Adam learning rate
+    learned_speed_floor: float = 0.05  # σ >= this: the speed is > 0 away from the goal
+    learned_speed_taper: float = 0.01  # taper radius / extent when taper_radius is None
 
     def validate(self) -> None:
         self.require(self.max_speed is None or self.max_speed > 0, "max_speed must be > 0 or None")
         self.require(
             self.taper_radius is None or self.taper_radius > 0, "taper_radius must be > 0 or None"
         )
+        hidden = self.learned_speed_hidden
+        ok = 1 <= len(hidden) <= MAX_LEARNED_LAYERS and all(
+            1 <= w <= MAX_LEARNED_WIDTH for w in hidden
+        )
+        self.require(
+            ok,
+            f"learned_speed_hidden must be 1 to {MAX_LEARNED_LAYERS} widths in "
+            f"[1, {MAX_LEARNED_WIDTH}], got {hidden}",
+        )
+        self.require(self.learned_speed_steps >= 1, "learned_speed_steps must be >= 1")
+        self.positive("learned_speed_lr", "learned_speed_taper")
+        self.require(0 < self.learned_speed_floor <= 1, "learned_speed_floor must be in (0, 1]")
 
 
 def default_speed(

@@ -5,6 +5,7 @@ time slice, written as GIF or MP4 by the file's suffix
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,7 @@ from lyapunov_policy.evaluation.rollout import Rollouts
 from lyapunov_policy.plotting.field import ROLLOUT_COLOURS, field_grid, rollout_status
 from lyapunov_policy.plotting.scene import (
     HULL_COLOUR,
+    OBSTACLE_COLOUR,
     START_COLOUR,
     draw_cspace,
     draw_no_go,
@@ -24,6 +26,7 @@ from lyapunov_policy.plotting.scene import (
     new_figure,
 )
 from lyapunov_policy.scene.scene import Scene
+from lyapunov_policy.scene.shapes import outline
 
 
 def rollout_frames(
@@ -38,7 +41,10 @@ def rollout_frames(
     ``frames`` time slices evenly spread up to the last step any shown run moved, at most
     ``max_rollouts`` runs (evenly picked), ``width`` pixels wide. Each run's path so far is
     drawn in its final status colour (reached black, stuck orange, collided red), its start as
-    a blue dot and the robot's hull (orange) at its current position."""
+    a blue dot and the robot's hull (orange) at its current position. Moving obstacles
+    (``scene.moving``) are drawn at their pose of each frame's time (the rollouts'
+    ``start_time`` + k·dt), filled grey with a red edge; the grown C-space outline and the
+    d_safe band are drawn for the static obstacles only."""
     from matplotlib.collections import PolyCollection
 
     if scene.dimension != 2:
@@ -55,9 +61,15 @@ def rollout_frames(
     fig, ax = new_figure(scene, size=6.0)
     fig.set_dpi(width / fig.get_figwidth())
     gx, gy, pts = field_grid(scene, resolution)
-    draw_no_go(ax, scene, gx, gy, scene.min_distance(pts).reshape(len(gy), len(gx)))
-    draw_cspace(ax, scene)
-    draw_scene(ax, scene)
+    still = _static_part(scene)
+    draw_no_go(ax, still, gx, gy, still.min_distance(pts).reshape(len(gy), len(gx)))
+    draw_cspace(ax, still)
+    draw_scene(ax, still)
+    movers = PolyCollection(
+        [], facecolor=OBSTACLE_COLOUR, edgecolor="#c62828", linewidths=1.0, zorder=4
+    )
+    ax.add_collection(movers)
+    t0 = float(rollouts.info.get("start_time", 0.0))
     ax.plot(pos[:, 0, 0], pos[:, 0, 1], ".", color=START_COLOUR, ms=4, zorder=6)
     lines = [
         ax.plot([], [], color=ROLLOUT_COLOURS[s], lw=0.9, alpha=0.8, zorder=5)[0] for s in status
@@ -71,12 +83,31 @@ def rollout_frames(
         for line, p in zip(lines, pos, strict=True):
             line.set_data(p[: t + 1, 0], p[: t + 1, 1])
         hulls.set_verts(list(scene.robot.vertices[None] + pos[:, t, None, :]))
-        ax.set_title(f"{scene.name}: t = {t * rollouts.dt:.2f} s", fontsize=10)
+        if scene.moving:
+            movers.set_verts(_moving_outlines(scene, t0 + t * rollouts.dt))
+        ax.set_title(f"{scene.name}: t = {t0 + t * rollouts.dt:.2f} s", fontsize=10)
         images.append(_canvas_rgb(fig))
     import matplotlib.pyplot as plt
 
     plt.close(fig)
     return images
+
+
+def _static_part(scene: Scene) -> Scene:
+    """The scene with its static obstacles only (the moving ones are drawn frame by frame)."""
+    if not scene.moving:
+        return scene
+    return replace(scene, obstacles=tuple(o for o in scene.obstacles if o.motion is None))
+
+
+def _moving_outlines(scene: Scene, t: float) -> list[NDArray[np.float64]]:
+    """Outlines (n, 2) of the moving obstacles at time ``t`` (s)."""
+    at = scene.at(t)
+    return [
+        np.asarray(outline(o.hull))
+        for o, orig in zip(at.obstacles, scene.obstacles, strict=True)
+        if orig.motion is not None
+    ]
 
 
 def _canvas_rgb(fig: Any) -> NDArray[np.uint8]:

@@ -50,6 +50,7 @@ def plot_field(
     colorbar: bool = True,
     title: str | None = None,
     legend: bool = True,
+    time: float | None = None,
     **modulation: Any,
 ) -> Any:
     """Draw the field of ``policy`` over a 2D ``scene`` on ``ax`` (a new figure when None).
@@ -64,7 +65,9 @@ def plot_field(
     dashed and the band closer than d_safe to it is shaded red. ``rollouts`` with recorded
     positions are drawn on top (reached: black, stuck: orange, collided: red; start dots
     blue). ``legend`` puts a legend of all of these under the axes; the colour bar of V has
-    rounded ticks. Returns the axes.
+    rounded ticks. In a scene with moving obstacles the field is drawn at ``time`` (s,
+    default 0): the obstacles at their poses then and the modulation relative to their
+    velocities then (a modulated policy is given back its state afterwards). Returns the axes.
     """
     if scene.dimension != 2:
         raise ValueError("plot_field draws 2D scenes only")
@@ -77,17 +80,19 @@ def plot_field(
     if avoid and not isinstance(policy, ModulatedPolicy) and scene.obstacles:
         policy = _avoid(policy, scene, **modulation)
 
+    t = 0.0 if time is None else float(time)
+    shown = scene.at(t)  # the obstacles at their poses at time t (the scene itself if static)
     gx, gy, pts = field_grid(scene, resolution)
     shape = (len(gy), len(gx))
-    distance = scene.min_distance(pts).reshape(shape)  # (ny, nx) m, robot to nearest obstacle
+    distance = shown.min_distance(pts).reshape(shape)  # (ny, nx) m, robot to nearest obstacle
     value = np.asarray(policy.value(pts), dtype=np.float64).reshape(shape)
-    vel = np.asarray(policy(pts), dtype=np.float64)
+    vel = _velocity_at(policy, pts, t)
     blocked = distance < 0.0  # the robot would overlap an obstacle
 
     _draw_value(ax, gx, gy, value, blocked, value_levels, colorbar)
     _draw_streamlines(ax, gx, gy, vel, blocked, density)
-    draw_no_go(ax, scene, gx, gy, distance, zorder=2)
-    _draw_obstacles(ax, scene)
+    draw_no_go(ax, shown, gx, gy, distance, zorder=2)
+    _draw_obstacles(ax, shown)
     drawn = rollouts is not None and rollouts.positions is not None
     handles = scene_legend_handles(scene, starts="rollout start" if drawn else None)
     handles.insert(0, _line(STREAM_COLOR, "-", "streamline of the policy"))
@@ -100,8 +105,23 @@ def plot_field(
         title = f"{scene.name}: {policy.kind} policy"
         if isinstance(policy, ModulatedPolicy):
             title = f"{scene.name}: {policy.nominal.kind} policy, modulated"
+        if scene.moving:
+            title += f", t = {t:g} s"
     ax.set_title(title)
     return ax
+
+
+def _velocity_at(policy: Policy, pts: np.ndarray, t: float) -> np.ndarray:
+    """The policy's velocities (N, d) at pts, with a modulated policy's moving obstacles at
+    time ``t`` (its state restored afterwards)."""
+    if not (isinstance(policy, ModulatedPolicy) and policy.scene.moving):
+        return np.asarray(policy(pts), dtype=np.float64)
+    saved = policy.obstacle_states
+    try:
+        policy.set_time(t)
+        return np.asarray(policy(pts), dtype=np.float64)
+    finally:
+        policy.set_states(saved)
 
 
 def _draw_value(

@@ -11,6 +11,7 @@ from numpy.typing import ArrayLike
 
 from lyapunov_policy.plotting.output import save_figure
 from lyapunov_policy.scene.scene import Scene
+from lyapunov_policy.scene.shapes import outline
 
 #: Colours shared by the 2D figures.
 OBSTACLE_COLOUR = "0.55"
@@ -30,7 +31,7 @@ def draw_scene(ax: Any, scene: Scene, goal: bool = True, limits: bool = True) ->
     for obs in scene.obstacles:
         ax.add_patch(
             Polygon(
-                obs.hull.world_vertices,
+                outline(obs.hull),  # a curved shape's exact boundary
                 closed=True,
                 facecolor=OBSTACLE_COLOUR,
                 edgecolor="0.2",
@@ -66,10 +67,12 @@ def draw_cspace(ax: Any, scene: Scene, zorder: float = 4) -> None:
     from matplotlib.patches import Polygon
 
     clearance = scene.clearance
-    for c in clearance.minkowski if clearance is not None else ():
+    cs = clearance.minkowski if clearance is not None else []
+    ells = clearance.ellipse_terms if clearance is not None else [None] * len(cs)
+    for c, ell in zip(cs, ells, strict=True):
         ax.add_patch(
             Polygon(
-                c.vertices,
+                outline(c) if ell is None else ell.boundary(),  # exact for an ellipse
                 closed=True,
                 fill=False,
                 ls="--",
@@ -96,7 +99,7 @@ def draw_hull(ax: Any, scene: Scene, at: ArrayLike, zorder: float = 6, **style: 
     from matplotlib.collections import PolyCollection
 
     pts = np.atleast_2d(np.asarray(at, dtype=np.float64))  # (K, 2)
-    verts = scene.robot.vertices[None, :, :] + pts[:, None, :]  # (K, V, 2)
+    verts = outline(scene.robot)[None, :, :] + pts[:, None, :]  # (K, V, 2)
     kw = {"facecolor": "none", "edgecolor": HULL_COLOUR, "linewidth": 1.0, **style}
     ax.add_collection(PolyCollection(list(verts), zorder=zorder, **kw))
 

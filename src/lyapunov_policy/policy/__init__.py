@@ -66,7 +66,7 @@ from lyapunov_policy.policy.scene_match import (
     scene_fingerprint,
     scene_record,
 )
-from lyapunov_policy.policy.speed import SpeedProfile
+from lyapunov_policy.policy.speed import LearnedSpeed, SpeedProfile
 
 __all__ = [
     "FILE_FORMAT",
@@ -76,6 +76,7 @@ __all__ = [
     "TRAINING_PREFIX",
     "AttractorPolicy",
     "FloatArray",
+    "LearnedSpeed",
     "Policy",
     "SpeedProfile",
     "check_file_header",

@@ -113,7 +113,46 @@ class SceneBuilder:
         self._data["robot"] = {"cylinder": _cylinder(center, radius, height, sides)}
         return self
 
+    def robot_ball(self, radius: float, center: ArrayLike | None = None) -> SceneBuilder:
+        """The robot as an exact disc (2D) / ball (3D) of ``radius`` m around ``center``
+        (default: the origin, its reference point)."""
+        key, ball = _ball(int(self._data["dimension"]), center, radius)
+        self._data["robot"] = {key: ball}
+        return self
+
+    def robot_capsule(self, start: ArrayLike, end: ArrayLike, radius: float) -> SceneBuilder:
+        """The robot as an exact capsule: the points within ``radius`` m of ``start``–``end``."""
+        self._data["robot"] = {"capsule": _capsule(start, end, radius)}
+        return self
+
     # obstacles
+    def ball_obstacle(
+        self, name: str, center: ArrayLike, radius: float, reference: ArrayLike | None = None
+    ) -> SceneBuilder:
+        """An exact disc (2D, ``circle``) / ball (3D, ``sphere``) obstacle, m."""
+        key, ball = _ball(int(self._data["dimension"]), center, radius)
+        return self._obstacle(name, {key: ball}, reference)
+
+    def capsule_obstacle(
+        self, name: str, start: ArrayLike, end: ArrayLike, radius: float,
+        reference: ArrayLike | None = None,
+    ) -> SceneBuilder:  # fmt: skip
+        """An exact capsule obstacle: the points within ``radius`` m of ``start``–``end``."""
+        return self._obstacle(name, {"capsule": _capsule(start, end, radius)}, reference)
+
+    def ellipse_obstacle(
+        self, name: str, center: ArrayLike, semi_axes: ArrayLike, angle: float = 0.0,
+        reference: ArrayLike | None = None,
+    ) -> SceneBuilder:  # fmt: skip
+        """2D: an exact ellipse obstacle with ``semi_axes`` (a, b) m around ``center``, its
+        a-axis turned ``angle`` rad from the x axis."""
+        ell = {
+            "center": np.asarray(center, dtype=np.float64).ravel().tolist(),
+            "semi_axes": np.asarray(semi_axes, dtype=np.float64).ravel().tolist(),
+            "angle": float(angle),
+        }
+        return self._obstacle(name, {"ellipse": ell}, reference)
+
     def box_obstacle(
         self, name: str, center: ArrayLike, size: ArrayLike, angle: float | None = None,
         rpy: ArrayLike | None = None, reference: ArrayLike | None = None,
@@ -179,6 +218,19 @@ class SceneBuilder:
         """Validate, then write the scene file (TOML) to ``path`` atomically."""
         self.build(where=str(path))
         return write_text(path, self.to_toml())
+
+
+def _ball(d: int, center: ArrayLike | None, radius: float) -> tuple[str, dict[str, Any]]:
+    """(``circle`` | ``sphere``, its table) for a ball around ``center`` (None: the origin) in
+    a ``d``-dimensional scene (the parser checks the centre's size)."""
+    c = np.zeros(d) if center is None else np.asarray(center, dtype=np.float64).ravel()
+    return ("circle" if d == 2 else "sphere"), {"center": c.tolist(), "radius": float(radius)}
+
+
+def _capsule(start: ArrayLike, end: ArrayLike, radius: float) -> dict[str, Any]:
+    a = np.asarray(start, dtype=np.float64).ravel().tolist()
+    b = np.asarray(end, dtype=np.float64).ravel().tolist()
+    return {"start": a, "end": b, "radius": float(radius)}
 
 
 def _cylinder(center: ArrayLike, radius: float, height: float, sides: int) -> dict[str, Any]:

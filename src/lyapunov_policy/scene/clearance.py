@@ -23,26 +23,26 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from lyapunov_policy.errors import GeometryError
+from lyapunov_policy.scene.cores import CoreFeatures, difference_features
+from lyapunov_policy.scene.cores import minkowski_differences as minkowski_differences
+from lyapunov_policy.scene.displace import (
+    HAVE_NUMBA,
+    Displaceable,
+    displaced,
+    merge_inputs,
+    merge_polygons,
+    planar_rows,
+    shift_table,
+)
 from lyapunov_policy.scene.hull import ConvexHull
 
 FloatArray = NDArray[np.float64]
-
-
-def minkowski_differences(robot: ConvexHull, obstacles: Sequence[ConvexHull]) -> list[ConvexHull]:
-    """The C-space obstacles ``C_j = O_j ⊕ (−R)`` (world frame) of a robot that keeps its
-    rotation: the robot's reference point at ``x`` overlaps ``O_j`` iff ``x`` lies in ``C_j``."""
-    d = robot.dimension
-    robot_pts = robot.vertices @ robot.rotation.T  # robot at the origin, world axes
-    out = []
-    for obs in obstacles:
-        diff = (obs.world_vertices[:, None, :] - robot_pts[None, :, :]).reshape(-1, d)
-        out.append(ConvexHull.of_points(diff, name=f"{obs.name}⊖robot"))
-    return out
 
 
 def _check_inputs(robot: ConvexHull, obstacles: Sequence[ConvexHull], kernel: str) -> None:
@@ -74,8 +74,8 @@ def _pad_rows(blocks: list[FloatArray], count: int) -> FloatArray:
     return np.stack(out)
 
 
-class TranslationalClearance:
-    """Exact batched signed distance of a translating robot to fixed obstacles.
+class TranslationalClearance(Displaceable):
+    """Exact batched signed distance of a translating robot to convex obstacles.
 
     ``robot`` keeps its rotation; ``positions`` (B, d) are robot positions (the robot frame's
     origin in the world). Each obstacle ``O_j`` becomes the Minkowski difference
@@ -84,29 +84,30 @@ class TranslationalClearance:
     in 3D, triangle interior). Every feature of every obstacle is evaluated with a few matrix
     products over (B, J·features); the winning feature's closest point is then recomputed
     directly, so the result is exact to rounding (no |x|² − 2x·p + |p|² cancellation).
+    Rounded shapes (:mod:`~lyapunov_policy.scene.shapes`) enter through their cores: the
+    distance to the core difference minus the summed radius (:attr:`radii`), exactly.
+    :meth:`set_displacements` moves the obstacles.
     """
 
     def __init__(self, robot: ConvexHull, obstacles: Sequence[ConvexHull]) -> None:
         _check_inputs(robot, obstacles, "TranslationalClearance")
-        d = robot.dimension
-        self.dimension = d
-        self.robot = robot
-        self.obstacles = tuple(obstacles)
-        self.minkowski: list[ConvexHull] = minkowski_differences(robot, obstacles)
-        n_obs = len(obstacles)
+        self.dimension = robot.dimension
+        self._init_obstacles(robot, obstacles)
+        self._setup(self._features)
+        self._base_tables: dict[str, FloatArray] | None = None  # the unmoved layout
+
+    def _setup(self, feats: list[CoreFeatures]) -> None:
+        """The padded feature arrays of ``feats`` (one per obstacle)."""
+        d = self.dimension
+        n_obs = len(feats)
         # Facet planes n·x <= o: (J, F, d) and (J, F).
-        f_max = max(len(c.facet_offsets) for c in self.minkowski)
-        self._facet_n = _pad_rows([c.facet_normals for c in self.minkowski], f_max)
-        self._facet_o = _pad_rows([c.facet_offsets for c in self.minkowski], f_max)
+        f_max = max(len(f.facet_offsets) for f in feats)
+        self._facet_n = _pad_rows([f.facet_normals for f in feats], f_max)
+        self._facet_o = _pad_rows([f.facet_offsets for f in feats], f_max)
         # Edge segments p0 + t·e, t ∈ [0, 1]: (J, S, d).
-        edges = [_hull_edges(c) for c in self.minkowski]
-        s_max = max(len(e) for e in edges)
-        p0 = _pad_rows(
-            [c.vertices[e[:, 0]] for c, e in zip(self.minkowski, edges, strict=True)], s_max
-        )
-        p1 = _pad_rows(
-            [c.vertices[e[:, 1]] for c, e in zip(self.minkowski, edges, strict=True)], s_max
-        )
+        s_max = max(len(f.edges) for f in feats)
+        p0 = _pad_rows([f.edges[:, 0] for f in feats], s_max)
+        p1 = _pad_rows([f.edges[:, 1] for f in feats], s_max)
         self._p0, self._e = p0, p1 - p0
         self._ee = np.maximum(np.einsum("jsd,jsd->js", self._e, self._e), 1e-300)  # (J, S)
         self._p0e = np.einsum("jsd,jsd->js", p0, self._e)
@@ -117,15 +118,17 @@ class TranslationalClearance:
         self._fn_t = self._facet_n.reshape(-1, d).T.copy()
         self._n_obs, self._s_max, self._f_max = n_obs, s_max, f_max
         if d == 3:
-            self._init_triangles()
+            self._init_triangles(feats)
 
-    def _init_triangles(self) -> None:
+    def _init_triangles(self, feats: list[CoreFeatures]) -> None:
         """3D only: triangle interiors as a plane n·x = c and three in-plane inward edge
-        normals m_k with x·m_k >= q_k iff the projection of x onto the plane lies inside."""
-        tris = [c.vertices[c.simplices] for c in self.minkowski]  # (T_j, 3, 3)
+        normals m_k with x·m_k >= q_k iff the projection of x onto the plane lies inside
+        (padding of a degenerate core: m_k = 0, q_k = 1, so nothing projects inside)."""
+        tris = [f.triangles for f in feats]  # (T_j, 3, 3)
         t_max = max(len(t) for t in tris)
         tri = _pad_rows(tris, t_max)  # (J, T, 3, 3)
-        tn = _pad_rows([c.facet_normals for c in self.minkowski], t_max)  # (J, T, 3)
+        tn = _pad_rows([f.triangle_normals for f in feats], t_max)  # (J, T, 3)
+        dummy = _pad_rows([f.tri_dummy.astype(np.float64) for f in feats], t_max) > 0  # (J, T)
         self._tri_n = tn
         self._tri_c = np.einsum("jtd,jtd->jt", tn, tri[:, :, 0])
         ms, qs = [], []
@@ -135,12 +138,72 @@ class TranslationalClearance:
             third = tri[:, :, (k + 2) % 3]
             sign = np.sign(np.einsum("jtd,jtd->jt", m, third - a))[..., None]
             m = m * sign
+            q = np.einsum("jtd,jtd->jt", m, a)
+            if dummy.any():
+                m = np.where(dummy[..., None], 0.0, m)
+                q = np.where(dummy, 1.0, q)
             ms.append(m)
-            qs.append(np.einsum("jtd,jtd->jt", m, a))
+            qs.append(q)
         self._tri_m_t = [m.reshape(-1, 3).T.copy() for m in ms]
         self._tri_q = [q.reshape(-1) for q in qs]
         self._tri_n_t = tn.reshape(-1, 3).T.copy()
         self._t_max = t_max
+
+    def set_displacements(self, rotations: ArrayLike, translations: ArrayLike) -> None:
+        """Move the obstacles: obstacle j becomes ``{R_j p + t_j : p in its scene-file
+        geometry}`` (rotations (J, d, d), translations (J, d), m; identity = the scene file's
+        pose; the robot keeps its rotation). Every later query is exact for the moved obstacles.
+        Translations alone shift the feature tables (a few array operations); an obstacle
+        with a rotation other than the identity gets its Minkowski difference rebuilt.
+        GeometryError (the kernel unchanged) for a wrong shape, a non-finite value or a matrix
+        that is not a rotation."""
+        d = self.dimension
+        rot, trans = self._check_displacements(rotations, translations)
+        if np.array_equal(rot, np.broadcast_to(np.eye(d), rot.shape)):
+            if self._base_tables is None:
+                self._base_tables = self._tables()
+            else:
+                self._restore(self._base_tables)
+            self._shift(self._base_tables, trans)
+            return
+        self._base_tables = self._base_tables or self._tables()
+        moved = [displaced(o, rot[j], trans[j]) for j, o in enumerate(self.base_obstacles)]
+        self._setup([difference_features(self.robot, o) for o in moved])
+
+    def _tables(self) -> dict[str, FloatArray]:
+        keys = ["_facet_n", "_facet_o", "_p0", "_e", "_ee", "_e_t", "_fn_t"]
+        out = {k: getattr(self, k) for k in keys}
+        if self.dimension == 3:
+            out |= {"_tri_n": self._tri_n, "_tri_c": self._tri_c, "_tri_n_t": self._tri_n_t}
+            out |= {f"_m{k}": m for k, m in enumerate(self._tri_m_t)}
+            out |= {f"_q{k}": q for k, q in enumerate(self._tri_q)}
+        return out
+
+    def _restore(self, tables: dict[str, FloatArray]) -> None:
+        for k in ("_facet_n", "_e", "_ee", "_e_t", "_fn_t", "_tri_n", "_tri_n_t"):
+            if k in tables:
+                setattr(self, k, tables[k])
+        self._n_obs, self._s_max = tables["_p0"].shape[:2]
+        self._f_max = tables["_facet_o"].shape[1]
+        if self.dimension == 3:
+            self._tri_m_t = [tables[f"_m{k}"] for k in range(3)]
+            self._t_max = tables["_tri_c"].shape[1]
+
+    def _shift(self, base: dict[str, FloatArray], t: FloatArray) -> None:
+        """The unmoved tables ``base`` translated by t (J, d): offsets n·t, points + t."""
+        d = self.dimension
+        self._facet_o = base["_facet_o"] + np.einsum("jfd,jd->jf", base["_facet_n"], t)
+        p0 = base["_p0"] + t[:, None, :]
+        self._p0 = p0
+        self._p0e = np.einsum("jsd,jsd->js", p0, self._e)
+        self._p0p0 = np.einsum("jsd,jsd->js", p0, p0)
+        self._p0_t = p0.reshape(-1, d).T.copy()
+        if d == 3:
+            self._tri_c = base["_tri_c"] + np.einsum("jtd,jd->jt", base["_tri_n"], t)
+            tt = np.repeat(t, self._t_max, axis=0)  # (J·T, 3)
+            self._tri_q = [
+                base[f"_q{k}"] + np.einsum("dk,kd->k", base[f"_m{k}"], tt) for k in range(3)
+            ]
 
     #: Positions per pass: the work arrays are (rows, obstacles, features), so a large batch is
     #: split to keep memory bounded (the rows are independent: same result).
@@ -194,6 +257,10 @@ class TranslationalClearance:
         use_facet = inside | (surf < 1e-12)
         with np.errstate(invalid="ignore", divide="ignore"):
             normal = np.where(use_facet[..., None], facet_normal, diff / surf[..., None])
+        if self._rounded:
+            dist = dist - self.radii
+        if self._ellipses:
+            self._ellipses.apply(x, dist, normal)
         return dist, normal
 
     def min_distance(self, positions: ArrayLike) -> FloatArray:
@@ -204,7 +271,8 @@ class TranslationalClearance:
         """The padded feature arrays of the kernel, for compiled single-state twins
         (:mod:`lyapunov_policy.deploy.fast_clearance`): facets ``fn`` (J, F, d), ``fo``
         (J, F); segments ``p0``, ``e`` (J, S, d), ``ee``, ``p0e``, ``p0p0`` (J, S); in 3D the
-        triangles ``tri`` (J, T, 14) as (n, c, m_0, q_0, m_1, q_1, m_2, q_2) (2D: T = 0)."""
+        triangles ``tri`` (J, T, 14) as (n, c, m_0, q_0, m_1, q_1, m_2, q_2) (2D: T = 0).
+        These describe the *cores*: a twin subtracts :attr:`radii` from its distances."""
         j, d = self._n_obs, self.dimension
         if d == 3:
             parts = [self._tri_n, self._tri_c[..., None]]
@@ -225,7 +293,7 @@ class TranslationalClearance:
         }
 
 
-class PlanarClearance:
+class PlanarClearance(Displaceable):
     """Exact batched signed distance of a translating 2D robot to convex obstacles.
 
     Same call, conventions and result (to rounding, ~1e-16 m) as :class:`TranslationalClearance`
@@ -245,43 +313,109 @@ class PlanarClearance:
             raise GeometryError(f"PlanarClearance is 2D only; the robot is {robot.dimension}D")
         _check_inputs(robot, obstacles, "PlanarClearance")
         self.dimension = 2
-        self.robot = robot
-        self.obstacles = tuple(obstacles)
-        self.minkowski: list[ConvexHull] = minkowski_differences(robot, obstacles)
-        polys = self.minkowski
-        n_obs = len(polys)
-        m_max = max(len(c.facet_offsets) for c in polys)
-        normals = np.zeros((n_obs, m_max, 2))
-        offsets = np.full((n_obs, m_max), np.inf)  # padding: never the most violated facet
-        p0 = np.zeros((n_obs, m_max, 2))
-        p1 = np.zeros((n_obs, m_max, 2))
-        for j, c in enumerate(polys):
-            m = len(c.facet_offsets)
-            normals[j, :m] = c.facet_normals
-            offsets[j, :m] = c.facet_offsets
-            seg = c.vertices[c.simplices]  # (m, 2, 2): facet k is the edge simplices[k]
-            p0[j, :m], p1[j, :m] = seg[:, 0], seg[:, 1]
-            p0[j, m:], p1[j, m:] = seg[0, 0], seg[0, 1]
-        self.n_obstacles = n_obs
-        self.facets = m_max
+        self._init_obstacles(robot, obstacles)
+        self.n_obstacles = len(obstacles)
         self.references = np.array([o.world_reference for o in self.obstacles])  # (J, 2)
-        self._nt = normals.reshape(-1, 2).T.copy()  # (2, J·M)
-        self._nx = normals[..., 0].ravel()
-        self._ny = normals[..., 1].ravel()
-        self._off = offsets.ravel()
-        self._p0x, self._p0y = p0[..., 0].ravel(), p0[..., 1].ravel()
-        e = (p1 - p0).reshape(-1, 2)
-        self._ex, self._ey = e[:, 0].copy(), e[:, 1].copy()
-        self._ee = np.maximum(np.einsum("kd,kd->k", e, e), 1e-300)
+        self._base_references = self.references.copy()
+        rows = [planar_rows(f) for f in self._features]
+        m_max = max(len(r) for r in rows)
+        table = np.zeros((self.n_obstacles, m_max, 8))
+        for j, r in enumerate(rows):
+            table[j, : len(r)] = r
+            table[j, len(r) :, 3:] = r[0, 3:]  # padding: never the most violated facet
+            table[j, len(r) :, 2] = np.inf
+        self._use_table(table, np.array([len(r) for r in rows], dtype=np.int64))
+        self._merge: tuple[NDArray[Any], ...] | None = None  # polygons for set_displacements
+        self._merged = False  # whether the arrays are views of the merged table
+        self._identity: tuple[FloatArray, NDArray[np.int64]] | None = None  # unmoved merge
+
+    def _use_table(self, table: FloatArray, counts: NDArray[np.int64]) -> None:
+        """Take the facet rows (J, M, 8) (n_x, n_y, offset, p0_x, p0_y, e_x, e_y, |e|²) with
+        ``counts`` (J,) real rows each as the kernel's arrays."""
+        n_obs, m_max = table.shape[:2]
+        flat = table.reshape(-1, 8)
+        self.facets = m_max
+        self._nt = flat[:, :2].T.copy()  # (2, J·M)
+        self._nx, self._ny = flat[:, 0].copy(), flat[:, 1].copy()
+        self._off = flat[:, 2].copy()
+        self._p0x, self._p0y = flat[:, 3].copy(), flat[:, 4].copy()
+        self._ex, self._ey = flat[:, 5].copy(), flat[:, 6].copy()
+        self._ee = flat[:, 7].copy()
         self._base = np.arange(n_obs) * m_max  # (J,) first flat facet of each obstacle
-        # Per obstacle: (n_x, n_y, offset, p0_x, p0_y, e_x, e_y, |e|²) of each real facet.
-        flat = np.column_stack(
-            [self._nx, self._ny, self._off, self._p0x, self._p0y, self._ex, self._ey, self._ee]
-        )
-        self._facet_lists = [
-            [tuple(row) for row in flat[j * m_max : j * m_max + len(c.facet_offsets)].tolist()]
-            for j, c in enumerate(polys)
-        ]
+        self._table, self._counts = table, counts
+        self._lists: list[list[tuple[float, ...]]] | None = None
+
+    def _use_views(self, table: FloatArray, counts: NDArray[np.int64]) -> None:
+        """Like :meth:`_use_table`, but every array is a view of ``table``, so that the merge
+        of :meth:`set_displacements` updates the kernel in place."""
+        n_obs, m_max = table.shape[:2]
+        flat = table.reshape(-1, 8)
+        self.facets = m_max
+        self._nt = flat[:, :2].T
+        self._nx, self._ny, self._off = flat[:, 0], flat[:, 1], flat[:, 2]
+        self._p0x, self._p0y, self._ex, self._ey, self._ee = (flat[:, k] for k in range(3, 8))
+        self._base = np.arange(n_obs) * m_max
+        self._table, self._counts = table, counts
+        self._lists = None
+        self._merged = True
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Pickling copies the views apart: tie them to the table again.
+        self.__dict__.update(state)
+        if self._merged:
+            self._use_views(self._table, self._counts)
+
+    def copy(self) -> PlanarClearance:
+        """An independent kernel with the same current displacements (its own arrays)."""
+        new = super().copy()
+        assert isinstance(new, PlanarClearance)
+        if new._merged:
+            new._use_views(new._table, new._counts)
+        return new
+
+    @property
+    def _facet_lists(self) -> list[list[tuple[float, ...]]]:
+        """Per obstacle: (n_x, n_y, offset, p0_x, p0_y, e_x, e_y, |e|²) of each real facet
+        (built on first use after each update, for :meth:`components_one`)."""
+        if self._lists is None:
+            self._lists = [
+                [tuple(row) for row in self._table[j, : self._counts[j]].tolist()]
+                for j in range(self.n_obstacles)
+            ]
+        return self._lists
+
+    def set_displacements(self, rotations: ArrayLike, translations: ArrayLike) -> None:
+        """Move the obstacles: obstacle j becomes ``{R_j p + t_j : p in its scene-file
+        geometry}`` (rotations (J, 2, 2), translations (J, 2), m; the robot keeps its
+        rotation). Each moved core polygon is merged with the robot's by edge angle
+        (:func:`~lyapunov_policy.scene.displace.merge_polygons`, O(n + m) per obstacle, numba
+        where installed); the reference points move with their obstacles. Every later query
+        is exact for the moved obstacles. GeometryError (the kernel unchanged) for a wrong
+        shape, a non-finite value or a matrix that is not a rotation."""
+        rot, trans = self._check_displacements(rotations, translations)
+        if self._merge is None:
+            self._merge = merge_inputs(self.robot, self.base_obstacles)
+        a_v, a_n, a_m, b_v, b_n = self._merge
+        if not self._merged:
+            m = a_v.shape[1] + len(b_v)
+            self._use_views(np.zeros((self.n_obstacles, m, 8)), np.zeros(self.n_obstacles, int))
+            self.references = self.references.copy()
+        table, counts, refs = self._table, self._counts, self.references
+        if not HAVE_NUMBA and np.array_equal(rot, np.broadcast_to(np.eye(2), rot.shape)):
+            # Plain Python merges take ~1 ms: shift the merged identity table instead.
+            if self._identity is None:
+                self._identity = np.zeros_like(table), np.zeros_like(counts)
+                zero = np.zeros((self.n_obstacles, 2))
+                merge_polygons(a_v, a_n, a_m, b_v, b_n, rot, zero, *self._identity,
+                               self._base_references, refs)  # fmt: skip
+            shift_table(self._identity[0], trans, table)
+            counts[:] = self._identity[1]
+            refs[:] = self._base_references + trans
+        else:
+            merge_polygons(
+                a_v, a_n, a_m, b_v, b_n, rot, trans, table, counts, self._base_references, refs
+            )
+        self._lists = None
 
     def __call__(self, positions: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Signed distances (B, J) in m and unit normals (B, J, 2), obstacle to robot."""
@@ -307,13 +441,18 @@ class PlanarClearance:
         with np.errstate(invalid="ignore", divide="ignore"):
             nx = np.where(facet, self._nx[k], dx / dist)
             ny = np.where(facet, self._ny[k], dy / dist)
+        if self._rounded:
+            sd = sd - self.radii
+        if self._ellipses:
+            self._ellipses.apply_planar(x, sd, nx, ny)
         return sd, nx, ny
 
     def components_one(self, x0: float, x1: float) -> list[tuple[float, float, float]]:
         """:meth:`components` for one position in plain Python floats (B = 1 control loops,
         where NumPy's per-call overhead would dominate): [(sd, n_x, n_y)] per obstacle."""
         out = []
-        for facets in self._facet_lists:
+        radii = self.radii.tolist() if self._rounded else None
+        for j, facets in enumerate(self._facet_lists):
             best = -math.inf
             f = facets[0]
             for g in facets:
@@ -326,10 +465,13 @@ class PlanarClearance:
             t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
             dx, dy = rx - t * ex, ry - t * ey
             dist = math.sqrt(dx * dx + dy * dy)
+            r = radii[j] if radii is not None else 0.0
             if best <= 0.0 or 0.0 < t < 1.0 or dist < 1e-12:
-                out.append((best if best <= 0.0 else dist, f[0], f[1]))
+                out.append(((best if best <= 0.0 else dist) - r, f[0], f[1]))
             else:
-                out.append((dist, dx / dist, dy / dist))
+                out.append((dist - r, dx / dist, dy / dist))
+        if self._ellipses:
+            self._ellipses.apply_one(x0, x1, out)
         return out
 
     def min_distance(self, positions: ArrayLike) -> FloatArray:
@@ -339,11 +481,12 @@ class PlanarClearance:
     def facet_table(self) -> tuple[FloatArray, NDArray[np.int64]]:
         """The facets of :meth:`components_one` as arrays, for compiled twins
         (:mod:`lyapunov_policy.deploy.fast_clearance`): (J, M, 8) rows (n_x, n_y, offset,
-        p0_x, p0_y, e_x, e_y, |e|²) and the real facet count of each obstacle (J,)."""
-        counts = np.array([len(f) for f in self._facet_lists], dtype=np.int64)
+        p0_x, p0_y, e_x, e_y, |e|²) and the real facet count of each obstacle (J,). These
+        describe the *cores*: a twin subtracts :attr:`radii` from its distances."""
+        counts = self._counts.copy()
         table = np.zeros((self.n_obstacles, self.facets, 8))
-        for j, facets in enumerate(self._facet_lists):
-            table[j, : counts[j]] = facets
+        for j in range(self.n_obstacles):
+            table[j, : counts[j]] = self._table[j, : counts[j]]
         return table, counts
 
 
@@ -357,14 +500,3 @@ def clearance_for(robot: ConvexHull, obstacles: Sequence[ConvexHull]) -> Clearan
     if robot.dimension == 2:
         return PlanarClearance(robot, obstacles)
     return TranslationalClearance(robot, obstacles)
-
-
-def _hull_edges(hull: ConvexHull) -> NDArray[np.intp]:
-    """Unique vertex-index pairs of the hull's edges (2D: polygon sides; 3D: triangle edges)."""
-    s = hull.simplices
-    if hull.dimension == 2:
-        e = s
-    else:
-        e = np.vstack([s[:, [0, 1]], s[:, [1, 2]], s[:, [2, 0]]])
-    e = np.sort(e, axis=1)
-    return np.unique(e, axis=0)

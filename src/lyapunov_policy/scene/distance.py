@@ -26,7 +26,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from lyapunov_policy.errors import GeometryError
 from lyapunov_policy.scene.clearance import TranslationalClearance
+from lyapunov_policy.scene.ellipse import EllipseHull, ellipse_terms
 from lyapunov_policy.scene.hull import ConvexHull, real_array
+from lyapunov_policy.scene.shapes import RoundedHull, core_of, radius_of
 
 FloatArray = NDArray[np.float64]
 
@@ -127,6 +129,10 @@ def signed_distance_exact(a: ConvexHull, b: ConvexHull) -> Contact:
     # and scaled by a power of two (exact in floating point) to unit size, then scale back.
     origin = b.position
     s = 2.0 ** round(math.log2(max(a.diameter, b.diameter)))
+    if isinstance(a, EllipseHull) or isinstance(b, EllipseHull):
+        return _ellipse_exact(a, b)
+    if isinstance(a, RoundedHull) or isinstance(b, RoundedHull):
+        return _rounded_exact(a, b, origin, s)
     a0 = (a.vertices @ a.rotation.T) / s  # (n_a, d) a at the origin, scaled
     bw = (b.world_vertices - origin) / s  # (n_b, d)
     kernel = TranslationalClearance(ConvexHull(a0, name=a.name), [ConvexHull(bw, name=b.name)])
@@ -140,6 +146,50 @@ def signed_distance_exact(a: ConvexHull, b: ConvexHull) -> Contact:
     point_b = weights @ kernel.obstacles[0].vertices[pairs[idx, 0]] * s + origin
     point_a = (x + weights @ kernel.robot.vertices[pairs[idx, 1]]) * s + origin
     return Contact(dist * s, point_a, point_b, np.asarray(normal, dtype=np.float64))
+
+
+def _ellipse_exact(a: ConvexHull, b: ConvexHull) -> Contact:
+    """:func:`signed_distance_exact` for a pair with an ellipse (2D): the exact terms of
+    :mod:`~lyapunov_policy.scene.ellipse` (a's position against ``b ⊕ (−a)``); the witness on
+    the ellipse is its support point along the normal. GeometryError for two ellipses."""
+    if isinstance(a, EllipseHull) and isinstance(b, EllipseHull):
+        raise GeometryError(
+            f"signed_distance: two ellipses ({a.name!r}, {b.name!r}) have no exact kernel"
+        )
+    if isinstance(a, EllipseHull):
+        c = _ellipse_exact(b, a)
+        return Contact(c.distance, c.point_b, c.point_a, -c.normal)
+    assert isinstance(b, EllipseHull)
+    dist_arr, normal_arr = ellipse_terms(a, b).evaluate(a.position[None, :])
+    dist, normal = float(dist_arr[0]), np.asarray(normal_arr[0], dtype=np.float64)
+    w = b.matrix.T @ normal
+    point_b = b.position + b.matrix @ w / max(float(np.linalg.norm(w)), 1e-300)
+    return Contact(dist, point_b + dist * normal, point_b, normal)
+
+
+def _rounded_exact(a: ConvexHull, b: ConvexHull, origin: FloatArray, s: float) -> Contact:
+    """:func:`signed_distance_exact` for a pair with a rounded shape: the distance and normal
+    from the exact kernel on the cores (scaled like the polytope case); the witness point on
+    b is b's support point along the normal (unique for a circle or sphere; on a flat side,
+    the support point nearest a's core) and a's lies ``distance`` along the normal from it."""
+
+    def scaled(h: ConvexHull, shift: FloatArray, world: bool) -> ConvexHull:
+        pts = core_of(h) @ h.rotation.T + (h.position - shift if world else 0.0)
+        if isinstance(h, RoundedHull):
+            return RoundedHull.of_core(pts / s, radius_of(h) / s, name=h.name)
+        return ConvexHull(pts / s, name=h.name)
+
+    kernel = TranslationalClearance(scaled(a, origin, False), [scaled(b, origin, True)])
+    x = (a.position - origin) / s
+    dist_arr, normal_arr = kernel(x[None, :])
+    dist, normal = float(dist_arr[0, 0]) * s, np.asarray(normal_arr[0, 0], dtype=np.float64)
+    core_b = core_of(b) @ b.rotation.T + b.position
+    heights = core_b @ normal
+    near = core_b[heights >= heights.max() - 1e-12 * max(1.0, float(np.abs(core_b).max()))]
+    a_centre = (core_of(a) @ a.rotation.T + a.position).mean(axis=0)
+    pick = near[int(np.argmin(np.linalg.norm(near - a_centre, axis=1)))]
+    point_b = pick + radius_of(b) * normal
+    return Contact(dist, point_b + dist * normal, point_b, normal)
 
 
 def _vertex_pairs(c_vertices: FloatArray, b: FloatArray, a0: FloatArray) -> NDArray[np.intp]:

@@ -1,8 +1,10 @@
 """Convex hulls and signed distances between them (the paper's eq. 4): the public names.
 
 The homes are :mod:`~lyapunov_policy.scene.hull` (:class:`ConvexHull`, :func:`rotation_matrix`,
-point checks), :mod:`~lyapunov_policy.scene.distance` (coal's GJK/EPA: :class:`Contact`,
-:func:`signed_distance`, :func:`signed_distances_coal`) and
+point checks), :mod:`~lyapunov_policy.scene.shapes` (the exact rounded shapes: circle, capsule,
+sphere as :class:`RoundedHull`), :mod:`~lyapunov_policy.scene.ellipse` (the exact 2D ellipse,
+:class:`EllipseHull`), :mod:`~lyapunov_policy.scene.distance` (coal's GJK/EPA:
+:class:`Contact`, :func:`signed_distance`, :func:`signed_distances_coal`) and
 :mod:`~lyapunov_policy.scene.clearance` (the exact batched clearance of a translating robot:
 :class:`TranslationalClearance`, :class:`PlanarClearance`, :func:`clearance_for`). This module
 re-exports them so that ``from lyapunov_policy.scene.geometry import ...`` keeps working.
@@ -21,15 +23,19 @@ from lyapunov_policy.scene.clearance import (
     minkowski_differences,
 )
 from lyapunov_policy.scene.distance import Contact, signed_distance, signed_distances_coal
+from lyapunov_policy.scene.ellipse import EllipseHull
 from lyapunov_policy.scene.hull import PRISM_HALF_HEIGHT, ConvexHull, FloatArray, rotation_matrix
+from lyapunov_policy.scene.shapes import RoundedHull
 
 __all__ = [
     "PRISM_HALF_HEIGHT",
     "Clearance",
     "Contact",
     "ConvexHull",
+    "EllipseHull",
     "FloatArray",
     "PlanarClearance",
+    "RoundedHull",
     "TranslationalClearance",
     "clearance_for",
     "minkowski_differences",

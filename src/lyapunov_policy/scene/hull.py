@@ -263,7 +263,7 @@ class ConvexHull:
 
         Cheap (a shallow copy): it is called once per query in control loops.
         """
-        new = object.__new__(ConvexHull)
+        new = object.__new__(type(self))
         attrs = new.__dict__
         attrs.update(self.__dict__)
         d = self.vertices.shape[1]
@@ -274,6 +274,10 @@ class ConvexHull:
             attrs["rotation"] = rot
             attrs["_unrotated"] = bool(np.array_equal(rot, np.eye(d)))
         return new
+
+    def with_reference(self, name: str, reference: ArrayLike) -> ConvexHull:
+        """The same shape (hull frame, unplaced) under ``name`` with another ``reference``."""
+        return ConvexHull(self.vertices, name=name, reference=np.asarray(reference, dtype=float))
 
     # -- properties -------------------------------------------------------------------------
     @property

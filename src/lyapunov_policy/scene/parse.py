@@ -19,7 +19,9 @@ from numpy.typing import NDArray
 
 from lyapunov_policy import limits
 from lyapunov_policy.errors import GeometryError, SceneError, SettingsError
+from lyapunov_policy.scene.ellipse import EllipseHull
 from lyapunov_policy.scene.hull import ConvexHull
+from lyapunov_policy.scene.shapes import RoundedHull
 from lyapunov_policy.settings import Settings
 
 if sys.version_info >= (3, 11):
@@ -46,9 +48,13 @@ _TOP_KEYS = {
     "seds",
 }
 _REQUIRED = ("dimension", "goal", "lower", "upper", "velocity_limit", "safety_distance", "robot")
-_HULL_KEYS = {"vertices", "box", "cylinder", "name", "reference"}
+_SHAPES = ("vertices", "box", "cylinder", "circle", "sphere", "capsule", "ellipse", "ellipsoid")
+_HULL_KEYS = {*_SHAPES, "name", "reference"}
 _BOX_KEYS = {"center", "size", "angle", "rpy"}
 _CYLINDER_KEYS = {"center", "radius", "height", "sides"}
+_BALL_KEYS = {"center", "radius"}
+_CAPSULE_KEYS = {"start", "end", "radius"}
+_ELLIPSE_KEYS = {"center", "semi_axes", "angle"}
 
 
 class Context:
@@ -108,23 +114,27 @@ def number(ctx: Context, key: str, value: Any, positive: bool = True) -> float:
 
 # -- hulls --------------------------------------------------------------------------------------
 def hull(ctx: Context, key: str, table: Any, d: int, default_name: str) -> ConvexHull:
-    """A hull table: exactly one of ``vertices``, ``box``, ``cylinder``; optional ``name`` and
-    ``reference``. Geometry errors are re-raised as SceneError naming ``key``."""
+    """A hull table: exactly one shape key (``vertices``, ``box``, ``cylinder``, ``circle``,
+    ``sphere``, ``capsule``); optional ``name`` and ``reference``. Geometry errors are
+    re-raised as SceneError naming ``key``."""
+    shape_list = ", ".join(f"'{k}'" for k in _SHAPES)
     if not isinstance(table, dict):
-        raise ctx.err(key, "expected a table with 'vertices', 'box' or 'cylinder'")
+        raise ctx.err(key, f"expected a table with one of {shape_list}")
     check_keys(ctx, table, _HULL_KEYS, f"{key}.")
     name = table.get("name", default_name)
     if not isinstance(name, str) or not name:
         raise ctx.err(f"{key}.name", f"expected a non-empty string, got {name!r}")
-    shapes = [k for k in ("vertices", "box", "cylinder") if k in table]
+    shapes = [k for k in _SHAPES if k in table]
     if len(shapes) != 1:
-        raise ctx.err(key, "give exactly one of 'vertices', 'box' or 'cylinder'")
-    reader = {"cylinder": _cylinder, "vertices": _vertices, "box": _box}[shapes[0]]
+        raise ctx.err(key, f"give exactly one of {shape_list}")
+    reader = {"cylinder": _cylinder, "vertices": _vertices, "box": _box, "circle": _circle,
+              "sphere": _sphere, "capsule": _capsule, "ellipse": _ellipse,
+              "ellipsoid": _ellipsoid}[shapes[0]]  # fmt: skip
     try:
         out = reader(ctx, key, table[shapes[0]], d, name)
         if "reference" in table:
             ref = vector(ctx, f"{key}.reference", table["reference"], d)
-            out = ConvexHull(out.vertices, name=name, reference=ref)
+            out = out.with_reference(name, ref)
         out.check_coal_limits()
     except GeometryError as exc:
         raise ctx.err(key, str(exc)) from None
@@ -155,6 +165,78 @@ def _cylinder(ctx: Context, key: str, cyl: Any, d: int, name: str) -> ConvexHull
         number(ctx, f"{key}.cylinder.height", cyl["height"]),
         sides,
         name=name,
+    )
+
+
+def _circle(ctx: Context, key: str, ball: Any, d: int, name: str) -> ConvexHull:
+    """``circle`` = {center, radius} (2D): an exact disc."""
+    if d != 2:
+        raise ctx.err(f"{key}.circle", "circles are 2D shapes; a 3D scene takes 'sphere'")
+    return _ball(ctx, f"{key}.circle", ball, d, name)
+
+
+def _sphere(ctx: Context, key: str, ball: Any, d: int, name: str) -> ConvexHull:
+    """``sphere`` = {center, radius} (3D): an exact ball."""
+    if d != 3:
+        raise ctx.err(f"{key}.sphere", "spheres are 3D shapes; a 2D scene takes 'circle'")
+    return _ball(ctx, f"{key}.sphere", ball, d, name)
+
+
+def _ball(ctx: Context, key: str, ball: Any, d: int, name: str) -> ConvexHull:
+    if not isinstance(ball, dict):
+        raise ctx.err(key, "expected a table {center, radius}")
+    check_keys(ctx, ball, _BALL_KEYS, f"{key}.")
+    for req in ("center", "radius"):
+        if req not in ball:
+            raise ctx.err(f"{key}.{req}", "missing")
+    center = vector(ctx, f"{key}.center", ball["center"], d)
+    radius = number(ctx, f"{key}.radius", ball["radius"])
+    maker = RoundedHull.circle if d == 2 else RoundedHull.sphere
+    return maker(center, radius, name=name)
+
+
+def _capsule(ctx: Context, key: str, cap: Any, d: int, name: str) -> ConvexHull:
+    """``capsule`` = {start, end, radius}: the points within radius of the segment."""
+    if not isinstance(cap, dict):
+        raise ctx.err(f"{key}.capsule", "expected a table {start, end, radius}")
+    check_keys(ctx, cap, _CAPSULE_KEYS, f"{key}.capsule.")
+    for req in ("start", "end", "radius"):
+        if req not in cap:
+            raise ctx.err(f"{key}.capsule.{req}", "missing")
+    start = vector(ctx, f"{key}.capsule.start", cap["start"], d)
+    end = vector(ctx, f"{key}.capsule.end", cap["end"], d)
+    radius = number(ctx, f"{key}.capsule.radius", cap["radius"])
+    return RoundedHull.capsule(start, end, radius, name=name)
+
+
+def _ellipse(ctx: Context, key: str, ell: Any, d: int, name: str) -> ConvexHull:
+    """``ellipse`` = {center, semi_axes = [a, b], angle = 0} (2D obstacles): an exact ellipse,
+    its a-axis turned ``angle`` rad from the x axis."""
+    if d != 2:
+        raise ctx.err(f"{key}.ellipse", "ellipses are 2D shapes (a 3D ellipsoid is not available)")
+    if key == "robot":
+        raise ctx.err(
+            "robot.ellipse",
+            "an ellipse robot hull is not available; describe the robot by vertices, a box, a "
+            "circle or a capsule",
+        )
+    if not isinstance(ell, dict):
+        raise ctx.err(f"{key}.ellipse", "expected a table {center, semi_axes, angle}")
+    check_keys(ctx, ell, _ELLIPSE_KEYS, f"{key}.ellipse.")
+    for req in ("center", "semi_axes"):
+        if req not in ell:
+            raise ctx.err(f"{key}.ellipse.{req}", "missing")
+    center = vector(ctx, f"{key}.ellipse.center", ell["center"], 2)
+    axes = vector(ctx, f"{key}.ellipse.semi_axes", ell["semi_axes"], 2)
+    angle = number(ctx, f"{key}.ellipse.angle", ell.get("angle", 0.0), positive=False)
+    return EllipseHull.ellipse(center, axes, angle, name=name)
+
+
+def _ellipsoid(ctx: Context, key: str, ell: Any, d: int, name: str) -> ConvexHull:
+    """``ellipsoid``: refused with a clear error (no exact 3D kernel yet)."""
+    raise ctx.err(
+        f"{key}.ellipsoid",
+        "exact ellipsoids are not available yet; use a sphere, a capsule or a box (vertices)",
     )
 
 
@@ -274,17 +356,41 @@ def read_workspace(
     return goal, lower, upper, vlim, dsafe
 
 
+#: ``[robot]`` keys naming the arm that carries the hull (read by ``scene.robot_spec``).
+ROBOT_ARM_KEYS = {
+    "urdf",
+    "base_link",
+    "tip_link",
+    "base_pose",
+    "payload",
+    "rest",
+    "mesh_margin",
+    "max_hull_vertices",
+    "free_yaw",
+    "package_dirs",
+}
+
+
 def read_robot(ctx: Context, data: dict[str, Any], d: int) -> ConvexHull:
-    """The robot hull, reference point at its frame's origin (which must lie inside)."""
-    robot = hull(ctx, "robot", data["robot"], d, "robot")
-    robot = ConvexHull(robot.vertices, name="robot", reference=np.zeros(d))
+    """The robot hull, reference point at its frame's origin (which must lie inside); the arm
+    keys (:data:`ROBOT_ARM_KEYS`, 3D only) are left to ``scene.robot_spec``."""
+    table = data["robot"]
+    if isinstance(table, dict) and d == 3:
+        check_keys(ctx, table, _HULL_KEYS | ROBOT_ARM_KEYS, "robot.")
+    if isinstance(table, dict) and any(k in ROBOT_ARM_KEYS for k in table):
+        if d != 3:
+            raise ctx.err("robot.urdf", "an arm (urdf) needs a 3D scene")
+        table = {k: v for k, v in table.items() if k not in ROBOT_ARM_KEYS}
+    robot = hull(ctx, "robot", table, d, "robot")
+    robot = robot.with_reference("robot", np.zeros(d))
     if not robot.contains(np.zeros(d), margin=1e-12)[0]:
         raise ctx.err("robot", "the robot's reference point (the origin) must lie inside its hull")
     return robot
 
 
 def read_obstacles(ctx: Context, data: dict[str, Any], d: int) -> list[ConvexHull]:
-    """The ``[[obstacles]]`` hulls in file order, names unique."""
+    """The ``[[obstacles]]`` hulls in file order, names unique (an obstacle's ``motion`` key
+    is left to :func:`lyapunov_policy.scene.motion.read_motion`)."""
     raw = data.get("obstacles", [])
     if not isinstance(raw, list):
         raise ctx.err("obstacles", "expected an array of tables ([[obstacles]])")
@@ -295,7 +401,9 @@ def read_obstacles(ctx: Context, data: dict[str, Any], d: int) -> list[ConvexHul
     out: list[ConvexHull] = []
     names: set[str] = set()
     for i, o in enumerate(raw):
-        h = hull(ctx, f"obstacles[{i}]", o, d, f"obstacle{i}")
+        # ``motion`` is read with the obstacle's motion (lyapunov_policy.scene.motion)
+        shape = {k: v for k, v in o.items() if k != "motion"} if isinstance(o, dict) else o
+        h = hull(ctx, f"obstacles[{i}]", shape, d, f"obstacle{i}")
         if h.name in names:
             raise ctx.err(f"obstacles[{i}].name", f"duplicate obstacle name {h.name!r}")
         names.add(h.name)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
@@ -26,12 +26,20 @@ from lyapunov_policy.errors import GeometryError, SceneError
 from lyapunov_policy.scene import parse
 from lyapunov_policy.scene.clearance import Clearance, TranslationalClearance, clearance_for
 from lyapunov_policy.scene.hull import ConvexHull, real_array
+from lyapunov_policy.scene.motion import (
+    Motion,
+    ObstacleStates,
+    PathMotion,
+    read_motion,
+    states_at,
+)
+from lyapunov_policy.scene.robot_spec import RobotSpec, read_robot_spec
 from lyapunov_policy.scene.toml_writer import scene_toml
 from lyapunov_policy.settings import Settings
 
 FloatArray = NDArray[np.float64]
 
-BUILTIN_SCENES = ("hallway", "cross", "shelf")
+BUILTIN_SCENES = ("hallway", "cross", "shelf", "panda-shelf", "hallway_moving")
 
 
 @dataclass(frozen=True)
@@ -85,7 +93,13 @@ class Obstacle:
     """One convex obstacle (non-convex obstacles are several of these)."""
 
     name: str
-    hull: ConvexHull  # world-frame vertices
+    hull: ConvexHull  # world-frame vertices (the home pose of a moving obstacle)
+    motion: Motion | None = None  # how it moves (docs/scenes.md#moving-obstacles); None: static
+
+    @property
+    def pivot(self) -> FloatArray:
+        """(d,) the point a moving obstacle turns about: the centroid of its home vertices, m."""
+        return np.asarray(self.hull.world_vertices.mean(axis=0), dtype=np.float64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,6 +121,7 @@ class Scene:
     description: str = ""
     source: str = ""  # the TOML text the scene was loaded from
     path: str = ""  # where it was loaded from ("builtin:NAME" for built-in scenes)
+    arm: RobotSpec | None = None  # the arm carrying the robot hull ([robot] urdf = ...)
 
     @property
     def scale(self) -> float:
@@ -116,6 +131,45 @@ class Scene:
     @property
     def obstacle_hulls(self) -> tuple[ConvexHull, ...]:
         return tuple(o.hull for o in self.obstacles)
+
+    # -- moving obstacles (docs/scenes.md#moving-obstacles) -----------------------------------
+    @property
+    def moving(self) -> bool:
+        """Some obstacle has a motion. The scene-level queries (:meth:`distances`,
+        :meth:`is_free`, the start grids) see every obstacle at its home pose (as written);
+        :meth:`at` gives the scene at a time, :meth:`obstacle_states` the poses and velocities."""
+        return any(o.motion is not None for o in self.obstacles)
+
+    @property
+    def motions(self) -> tuple[Motion | None, ...]:
+        return tuple(o.motion for o in self.obstacles)
+
+    @cached_property
+    def pivots(self) -> FloatArray:
+        """(J, d) each obstacle's pivot at its home pose, m."""
+        return np.array([o.pivot for o in self.obstacles]).reshape(-1, self.dimension)
+
+    def obstacle_states(self, t: float) -> ObstacleStates:
+        """Every obstacle's displacement and velocity at time ``t`` (s)
+        (:class:`~lyapunov_policy.scene.motion.ObstacleStates`; static ones at home, at rest)."""
+        if not (isinstance(t, int | float | np.floating | np.integer) and math.isfinite(t)):
+            raise SceneError(f"scene {self.name!r}: time must be a finite number, got {t!r}")
+        return states_at(self.motions, self.pivots, float(t))
+
+    def at(self, t: float) -> Scene:
+        """The scene frozen at time ``t`` (s): every obstacle at its pose then, none moving
+        (for plots, start grids and static queries at that time). It has no TOML source, so
+        a policy modulated around it cannot be saved; use the moving scene for that."""
+        if not self.moving:
+            return self
+        st = self.obstacle_states(t)
+        moved = tuple(
+            Obstacle(o.name, o.hull.at(st.translations[j], st.rotations[j]))
+            if o.motion is not None
+            else Obstacle(o.name, o.hull)
+            for j, o in enumerate(self.obstacles)
+        )
+        return replace(self, obstacles=moved, source="", path=f"{self.path}@t={float(t):g}")
 
     @cached_property
     def clearance(self) -> TranslationalClearance | None:
@@ -255,7 +309,8 @@ def parse_scene(text: str, where: str = "<string>") -> Scene:
     name = parse.read_string(ctx, data, "name", Path(where).stem, empty=False)
     goal, lower, upper, vlim, dsafe = parse.read_workspace(ctx, data, d)
     robot = parse.read_robot(ctx, data, d)
-    obstacles = tuple(Obstacle(h.name, h) for h in parse.read_obstacles(ctx, data, d))
+    arm = read_robot_spec(ctx, data, where)
+    obstacles = _obstacles(ctx, data, d)
     demo = parse.read_settings(ctx, data, "demonstrations", DemonstrationSettings)
     evaluation = parse.read_settings(ctx, data, "evaluation", EvaluationSettings)
     seds_components = parse.read_seds(ctx, data)
@@ -278,9 +333,22 @@ def parse_scene(text: str, where: str = "<string>") -> Scene:
         description=desc,
         source=text,
         path=where,
+        arm=arm,
     )
     _check_goal(ctx, scene)
     return scene
+
+
+def _obstacles(ctx: parse.Context, data: dict[str, Any], d: int) -> tuple[Obstacle, ...]:
+    """The obstacles in file order, each with its ``motion`` (None: static)."""
+    hulls = parse.read_obstacles(ctx, data, d)
+    out = []
+    for i, (h, raw) in enumerate(zip(hulls, data.get("obstacles", []), strict=True)):
+        motion = None
+        if "motion" in raw:
+            motion = read_motion(ctx, f"obstacles[{i}].motion", raw["motion"], d, h.name)
+        out.append(Obstacle(h.name, h, motion))
+    return tuple(out)
 
 
 def _check_grids(
@@ -328,6 +396,63 @@ def _check_goal(ctx: parse.Context, scene: Scene) -> None:
                 f"the robot at the goal {goal.tolist()} is {gd:.4g} m from an obstacle, "
                 f"closer than safety_distance = {dsafe}",
             )
+    if scene.moving:
+        _check_goal_in_time(ctx, scene)
+
+
+#: The goal check of a moving obstacle samples its motion so finely that no material point
+#: moves more than this share of the scene scale between samples, with at most
+#: :data:`GOAL_CHECK_SAMPLES` samples (then coarser).
+GOAL_CHECK_RESOLUTION = 0.005
+GOAL_CHECK_SAMPLES = 2000
+
+
+def _check_goal_in_time(ctx: parse.Context, scene: Scene) -> None:
+    """No moving obstacle comes closer than d_safe to the robot at the goal over the
+    evaluation horizon (dt·steps) or its path (whichever is longer; a looping or reversing
+    path: one cycle), sampled in time (:data:`GOAL_CHECK_RESOLUTION`)."""
+    ev = scene.evaluation
+    for j, o in enumerate(scene.obstacles):
+        m = o.motion
+        if m is None:
+            continue
+        radius = float(np.max(np.linalg.norm(o.hull.world_vertices - o.pivot, axis=1)))
+        speed = m.max_speed(radius)
+        if speed == 0.0:
+            continue
+        horizon = ev.dt * ev.steps  # a twist: the rollouts' horizon
+        if isinstance(m, PathMotion):  # everything happens within one cycle
+            first, last = float(m.times[0]), float(m.times[-1])
+            horizon = 2.0 * last - first if m.after == "reverse" else last
+        step = GOAL_CHECK_RESOLUTION * scene.scale / speed
+        n = int(min(GOAL_CHECK_SAMPLES, math.ceil(horizon / step))) + 1
+        times = np.linspace(0.0, horizon, n)
+        sd = _goal_distances(scene, o, m, times)  # (n,) m
+        k = int(np.argmin(sd))
+        if sd[k] < scene.safety_distance:
+            raise ctx.err(
+                f"obstacles[{j}].motion",
+                f"obstacle {o.name!r} moves over the goal: at t = {times[k]:.4g} s the robot at "
+                f"the goal {scene.goal.tolist()} is {sd[k]:.4g} m from it, closer than "
+                f"safety_distance = {scene.safety_distance}",
+            )
+
+
+def _goal_distances(scene: Scene, o: Obstacle, m: Motion, times: FloatArray) -> FloatArray:
+    """(n,) signed distance of the robot at the goal to obstacle ``o`` moved by ``m`` at each
+    time (s): one kernel moved by its ``set_displacements``, or one hull per time without it."""
+    c, goal = o.pivot, scene.goal[None]
+    poses = [m.displacement(float(t)) for t in times]
+    kernel = clearance_for(scene.robot, [o.hull])
+    move = getattr(kernel, "set_displacements", None)
+    if move is None:
+        hulls = [o.hull.at(c + off - rot @ c, rot) for rot, off in poses]
+        return clearance_for(scene.robot, hulls)(goal)[0][0]
+    out = np.empty(len(times))
+    for i, (rot, off) in enumerate(poses):
+        move(rot[None], (c + off - rot @ c)[None])
+        out[i] = kernel(goal)[0][0, 0]
+    return out
 
 
 def load_scene(name_or_path: str | Path) -> Scene:

@@ -84,8 +84,9 @@ def fit_lyapunov(
     :class:`TrainingError`; a resumed model of another dimension, goal or architecture raises
     :class:`ModelFileError`. ``device="cuda"`` without CUDA raises :class:`TrainingError`.
     """
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     run = _setup(demos, settings, device, seed, resume_from, overrides)
+    run.cpu_start = cpu_start
     loop = _Loop(epoch=run.epoch0)
     saver = None if checkpoint is None else _Checkpoint(Path(checkpoint), run, seed, t_start)
     _train(run, loop, seed, progress, t_start, saver)
@@ -114,6 +115,7 @@ class _Run:
     n_workspace: int  # workspace points (0: the condition is off)
     epoch0: int = 0  # epochs trained before this call
     elapsed0: float = 0.0  # s of training before this call
+    cpu_start: float = 0.0  # process CPU time (s) at the start of this call
 
 
 @dataclass
@@ -142,6 +144,10 @@ def _setup(
     base = settings if settings is not None else (resumed.settings if resumed else None)
     s = lyapunov_settings(base, **overrides)
     scale, hidden, speed = _geometry(demos, s, resumed)
+    if s.speed.learned_speed and resumed is None:
+        from lyapunov_policy.learning.learned_speed import fit_learned_speed
+
+        speed = fit_learned_speed(demos, speed, s.speed, seed)
     check_demos(demos, s.constraints.end_tolerance, scale)
     data = prepare_pairs(demos, demos.goal, scale, s.constraints.goal_radius)
     n_pairs = int(data.pair_row.size)
@@ -313,6 +319,10 @@ def _train(
                 loop.stop_reason = "converged"
                 break
             if s.optimiser.time_budget is not None and row["time"] >= s.optimiser.time_budget:
+                loop.stop_reason = "time"
+                break
+            cpu = s.optimiser.cpu_budget
+            if cpu is not None and time.process_time() - run.cpu_start >= cpu:
                 loop.stop_reason = "time"
                 break
     finally:

@@ -72,6 +72,8 @@ class OptimiserSettings(Settings):
 
     epochs: int = 3000  # maximum number of epochs of this call (a budget)
     time_budget: float | None = None  # s of wall time for this call; None: no time limit
+    # s of this process's CPU time for this call (setup included); None: no CPU limit
+    cpu_budget: float | None = None
     lr: float = 3e-3  # Adam learning rate
     batch_size: int | None = None  # points per mini-batch; None: P/8 clipped to [256, 2048]
     patience: int = 50  # epochs without objective improvement > tol (while feasible) → converged
@@ -83,6 +85,8 @@ class OptimiserSettings(Settings):
         self.require(self.epochs >= 0, f"epochs must be >= 0, got {self.epochs}")
         ok = self.time_budget is None or self.time_budget > 0
         self.require(ok, "time_budget must be > 0 s or None")
+        ok = self.cpu_budget is None or self.cpu_budget > 0
+        self.require(ok, "cpu_budget must be > 0 s or None")
         self.require(self.lr > 0, f"lr must be > 0, got {self.lr}")
         ok = self.batch_size is None or self.batch_size >= 1
         self.require(ok, f"batch_size must be >= 1: {self.batch_size}")

@@ -252,6 +252,14 @@ def test_cli_reports_bad_scene(tmp_path, capsys):
     assert "key 'dimension'" in capsys.readouterr().err
 
 
+def test_cli_reproduce_refuses_flags_a_moving_scene_cannot_honour(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["reproduce", "hallway_moving", "--outdir", str(out), "--guarantees"]) == 2
+    err = capsys.readouterr().err
+    assert "--guarantees: not available for scene 'hallway_moving'" in err
+    assert not out.exists() or not any(out.iterdir())
+
+
 # -- lasa ------------------------------------------------------------------------------------------
 
 

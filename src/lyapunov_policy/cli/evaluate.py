@@ -96,6 +96,23 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     if scene.moving:  # moving obstacles: train on the static part, run among the moving ones
         from lyapunov_policy.experiments.moving import MovingSettings, reproduce_moving
 
+        ignored = [
+            flag
+            for flag, given in (
+                ("--guarantees", args.guarantees),
+                ("--demos", args.demos is not None),
+                ("--mse-from", bool(args.mse_from)),
+                ("--robot", args.robot is not None),
+            )
+            if given
+        ]
+        if ignored:
+            raise LyapunovPolicyError(
+                f"{', '.join(ignored)}: not available for scene {scene.name!r}, whose obstacles "
+                "move (its reproduce trains on the static part and evaluates among the moving "
+                "obstacles)"
+            )
+
         moving = reproduce_moving(
             scene,
             args.outdir,

@@ -94,36 +94,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         "modulation": modulation_overrides(args),
     }
     if scene.moving:  # moving obstacles: train on the static part, run among the moving ones
-        from lyapunov_policy.experiments.moving import MovingSettings, reproduce_moving
-
-        ignored = [
-            flag
-            for flag, given in (
-                ("--guarantees", args.guarantees),
-                ("--demos", args.demos is not None),
-                ("--mse-from", bool(args.mse_from)),
-                ("--robot", args.robot is not None),
-            )
-            if given
-        ]
-        if ignored:
-            raise LyapunovPolicyError(
-                f"{', '.join(ignored)}: not available for scene {scene.name!r}, whose obstacles "
-                "move (its reproduce trains on the static part and evaluates among the moving "
-                "obstacles)"
-            )
-
-        moving = reproduce_moving(
-            scene,
-            args.outdir,
-            force=args.force,
-            progress=not args.quiet,
-            settings=MovingSettings(modulation=common.pop("modulation")),
-            **{k: v for k, v in common.items() if k not in ("force", "progress")},
-        )
-        print(f"report: {moving['files'][1]}")
-        summarize(args, {"scene": scene.name, "outdir": str(args.outdir), **moving})
-        return 0
+        return _reproduce_moving(args, scene, common)
     if scene.dimension == 3:  # the arm experiment (Meca500): trajopt in joint space, simulation
         from lyapunov_policy.experiments.reproduce_arm import reproduce_arm
 
@@ -160,6 +131,42 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     )
     print(f"report: {result.outdir / 'report.md'}")
     _summarize_reproduce(args, result)
+    return 0
+
+
+def _reproduce_moving(args: argparse.Namespace, scene: Any, common: dict[str, Any]) -> int:
+    """``reproduce`` of a scene whose obstacles move (:func:`~lyapunov_policy.experiments.
+    moving.reproduce_moving`); the flags it cannot honour are refused."""
+    from lyapunov_policy.errors import LyapunovPolicyError
+    from lyapunov_policy.experiments.moving import MovingSettings, reproduce_moving
+
+    ignored = [
+        flag
+        for flag, given in (
+            ("--guarantees", args.guarantees),
+            ("--demos", args.demos is not None),
+            ("--mse-from", bool(args.mse_from)),
+            ("--robot", args.robot is not None),
+        )
+        if given
+    ]
+    if ignored:
+        raise LyapunovPolicyError(
+            f"{', '.join(ignored)}: not available for scene {scene.name!r}, whose obstacles "
+            "move (its reproduce trains on the static part and evaluates among the moving "
+            "obstacles)"
+        )
+
+    moving = reproduce_moving(
+        scene,
+        args.outdir,
+        force=args.force,
+        progress=not args.quiet,
+        settings=MovingSettings(modulation=common.pop("modulation")),
+        **{k: v for k, v in common.items() if k not in ("force", "progress")},
+    )
+    print(f"report: {moving['files'][1]}")
+    summarize(args, {"scene": scene.name, "outdir": str(args.outdir), **moving})
     return 0
 
 

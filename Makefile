@@ -9,7 +9,7 @@ OUT ?= results/hallway
 $(BIN)/.installed: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q -c constraints.txt torch==2.13.0
-	$(BIN)/python -m pip install -q -c constraints.txt -e ".[dev,sim]"
+	$(BIN)/python -m pip install -q -c constraints.txt -e ".[dev,sim,ik]"
 	touch $@
 
 install: $(BIN)/.installed

@@ -149,6 +149,50 @@ def test_update_by_name_and_by_array_agree_and_are_exact():
     assert a.kernel_path in ("set_displacements", "rebuild")
 
 
+def test_update_dict_orders_and_subsets_agree_bit_for_bit():
+    """The fast paths of ``update`` (a dict in scene order, the trusted kernel update, the
+    planar pose kernel) give exactly what a shuffled dict, an array and two partial updates do,
+    and a repeated pose changes nothing."""
+    sc = load_scene("hallway")
+    names = [o.name for o in sc.obstacles]
+    rng = np.random.default_rng(3)
+    poses = np.array([[*o.pivot, 0.0] for o in sc.obstacles]) + rng.uniform(-0.01, 0.01, (3, 3))
+    vels = rng.uniform(-0.1, 0.1, (3, 3))
+    in_order = avoid(attractor(sc), sc)
+    in_order.update(poses=dict(zip(names, poses, strict=True)),
+                    velocities=dict(zip(names, vels, strict=True)))  # fmt: skip
+    shuffled = avoid(attractor(sc), sc)
+    perm = [2, 0, 1]
+    shuffled.update(poses={names[k]: poses[k] for k in perm},
+                    velocities={names[k]: list(vels[k]) for k in perm})  # fmt: skip
+    arrays = avoid(attractor(sc), sc)
+    arrays.update(poses=poses, velocities=vels)
+    parts = avoid(attractor(sc), sc)
+    parts.update(poses={names[0]: poses[0]}, velocities={names[0]: vels[0]})
+    parts.update(poses={n: poses[j] for j, n in enumerate(names) if j},
+                 velocities={n: vels[j] for j, n in enumerate(names) if j})  # fmt: skip
+    x = sc.valid_starts(0.05)
+    want = in_order(x)
+    for other in (shuffled, arrays, parts):
+        np.testing.assert_array_equal(other(x), want)
+        np.testing.assert_array_equal(other.distances(x)[0], in_order.distances(x)[0])
+    # the planar pose kernel: R(θ) pivot + t = (x, y), exact rotations
+    st = in_order.obstacle_states
+    np.testing.assert_allclose(
+        np.einsum("jde,je->jd", st.rotations, sc.pivots) + st.translations, poses[:, :2],
+        atol=1e-15,
+    )  # fmt: skip
+    np.testing.assert_allclose(st.rotations @ st.rotations.transpose(0, 2, 1),
+                               np.broadcast_to(np.eye(2), (3, 2, 2)), atol=1e-15)  # fmt: skip
+    in_order.update(poses=poses)  # the same poses again
+    np.testing.assert_array_equal(in_order(x), want)
+    bad = dict(zip(names, poses.tolist(), strict=True))
+    bad[names[2]] = [0.1, np.inf, 0.0]
+    with pytest.raises(GeometryError, match=f"{names[2]!r}.*not finite"):
+        in_order.update(poses=bad)
+    np.testing.assert_array_equal(in_order(x), want)
+
+
 @pytest.mark.parametrize(
     ("kwargs", "pattern"),
     [

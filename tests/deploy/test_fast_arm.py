@@ -21,7 +21,7 @@ from lyapunov_policy.deploy.fast_arm import ArmControlCycle
 from lyapunov_policy.deploy.fast_guard import FastGuard
 from lyapunov_policy.deploy.fast_ik import FastIK
 from lyapunov_policy.deploy.fast_jit import HAVE_NUMBA
-from lyapunov_policy.errors import RobotError
+from lyapunov_policy.errors import ExportError, RobotError
 from lyapunov_policy.scene.scene import Scene, load_scene
 from tests.deploy.test_fast import network_policy
 
@@ -207,3 +207,12 @@ def test_cycle_with_a_held_yaw_takes_solve_ik(shelf: tuple[Scene, RobotModel]) -
         assert np.abs(fast(p, q) - want).max() <= TOL
         q = want
         p = robot.payload_position(q)
+
+
+@pytest.mark.parametrize("ik", ["mink", "pink"])
+def test_cycle_refuses_other_ik_back_ends(shelf: tuple[Scene, RobotModel], ik: str) -> None:
+    """The compiled cycle runs the builtin IK law only: another back end is refused by name
+    rather than silently ignored."""
+    scene, robot = shelf
+    with pytest.raises(ExportError, match=f"ik = '{ik}'.*builtin"):
+        ArmControlCycle(robot, scene, avoid(network_policy(scene), scene), TrackSettings(ik=ik))

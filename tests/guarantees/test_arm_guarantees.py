@@ -67,6 +67,15 @@ def test_the_arm_guarantees_refine_then_certify_in_3d(tmp_path):
     text = _guarantees(record)
     assert text.startswith("\n## Guarantees") and "lyapunov_refined.lp" in text
     assert f"Training starts in the certified region {{V < ρ}}: {region['in_region']} of 1" in text
+    assert f"in S ∪ {{V < ρ}}: {region['in_invariant']} of 1" in text
+    assert region["in_invariant"] >= region["in_region"]
+    assert "Certified invariant set S" in text and 0 <= cert["invariant_fraction"] <= 1
+    # Clean at round 0: no empty table of rounds; a tiny region is not "at least 0.00%".
+    assert record["refinement"]["rounds"] == []
+    assert "| round |" not in text and "No refinement round ran" in text
+    tiny = json.loads(json.dumps(record))
+    tiny["certificate"]["region_of_attraction_fraction"] = 2e-7
+    assert "covers at least 2e-05% (ρ is small" in _guarantees(tiny)
     assert _guarantees(None) == ""
 
 

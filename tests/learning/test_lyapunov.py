@@ -651,10 +651,12 @@ FLAT_NAMES = {
     "guide_box", "guide_pad", "guide_lookahead", "guide_delta", "guide_weight", "guide_hard",
     "guide_positivity", "checkpoint_every", "cpu_budget", "learned_speed",
     "learned_speed_hidden", "learned_speed_steps", "learned_speed_lr", "learned_speed_floor",
-    "learned_speed_taper",
+    "learned_speed_taper", "lr_final", "density_radius", "density_power", "init_gain",
 }  # fmt: skip
 #: Added after the first model files: a file without them still reads (their defaults).
-NEWER_NAMES = {name for name in FLAT_NAMES if name.startswith("learned_speed")} | {"cpu_budget"}
+NEWER_NAMES = {name for name in FLAT_NAMES if name.startswith("learned_speed")} | {
+    "cpu_budget", "lr_final", "density_radius", "density_power", "init_gain",
+}  # fmt: skip
 
 
 def test_grouped_settings_keep_every_flat_name() -> None:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from lyapunov_policy import parse_scene
-from lyapunov_policy.errors import GeometryError, SceneError
+from lyapunov_policy.errors import SceneError
 from lyapunov_policy.scene.builder import SceneBuilder
 from lyapunov_policy.scene.clearance import PlanarClearance, TranslationalClearance
 from lyapunov_policy.scene.distance import signed_distance, signed_distance_exact
@@ -216,11 +216,11 @@ def test_bad_ellipses_name_the_obstacle_and_the_problem(fields: str, problem: st
 def test_refused_forms() -> None:
     with pytest.raises(SceneError, match=r"ellipse\.center.*missing"):
         parse_scene(_egg_scene().replace("center = [0.6, 0.6], ", ""))
-    robot = "ellipse = { center = [0.0, 0.0], semi_axes = [0.03, 0.02] }"
-    with pytest.raises(SceneError, match="ellipse robot hull is not available"):
+    # An ellipse robot is exact now (tests/scene/test_ellipse_robot.py); it must hold its
+    # reference point, the origin.
+    robot = "ellipse = { center = [0.5, 0.0], semi_axes = [0.03, 0.02] }"
+    with pytest.raises(SceneError, match="reference point"):
         parse_scene(_egg_scene(robot))
-    with pytest.raises(GeometryError, match="ellipse robot"):
-        PlanarClearance(EllipseHull.ellipse([0, 0], [0.03, 0.02]), [ConvexHull.box([1, 1], [1, 1])])
     three = """
 dimension = 3
 goal = [0.9, 0.1, 0.1]
@@ -233,7 +233,7 @@ sphere = { center = [0.0, 0.0, 0.0], radius = 0.02 }
 [[obstacles]]
 SHAPE
 """
-    with pytest.raises(SceneError, match="ellipsoids are not available"):
+    with pytest.raises(SceneError, match=r"ellipsoid\.semi_axes.*missing"):
         parse_scene(three.replace("SHAPE", "ellipsoid = { center = [0.5, 0.5, 0.5] }"))
     with pytest.raises(SceneError, match="ellipses are 2D"):
         parse_scene(three.replace("SHAPE", "ellipse = { center = [0.5, 0.5, 0.5] }"))

@@ -4,6 +4,8 @@
 hull and the payload) and the scene's obstacle hulls; it never reads a robot description file.
 Rendering is headless: ``MUJOCO_GL`` is chosen at import (:data:`GL_BACKEND`: EGL first, then
 OSMesa).
+An obstacle with a motion is a mocap body (its hull in the body frame about its pivot), which
+:meth:`MujocoSimulator.set_time` moves to the motion's pose at a time.
 """
 
 from __future__ import annotations
@@ -48,20 +50,37 @@ def fmt_ints(a: ArrayLike) -> str:
     return " ".join(str(int(v)) for v in np.asarray(a).ravel())
 
 
-def build_mjcf(robot: RobotModel, scene: Scene, margin: float = 0.0) -> str:
-    """MJCF text of ``robot`` in ``scene``: obstacles as world geoms, one body per link with its
-    hull as a convex mesh, the payload on the flange. Robot geoms collide only with obstacle
-    geoms (contype/conaffinity), with contact ``margin`` (m)."""
-    check_3d(scene)
-    assets = []
-    world = []
+def _obstacle_elements(scene: Scene, margin: float) -> tuple[list[str], list[str]]:
+    """The obstacles' mesh assets and world elements: a geom of the world for a static
+    obstacle, a mocap body ``moving:<name>`` at its home pivot (the hull in the body frame)
+    for a moving one."""
+    assets, world = [], []
     for k, obs in enumerate(scene.obstacles):
-        assets.append(f'<mesh name="obs{k}" vertex="{fmt_numbers(obs.hull.world_vertices)}"/>')
         rgba = fmt_numbers(obstacle_rgba(obs.name))
-        world.append(
+        obs_geom = (
             f'<geom name="obstacle:{obs.name}" type="mesh" mesh="obs{k}" rgba="{rgba}" '
             f'contype="0" conaffinity="1" margin="{margin:.9g}"/>'
         )
+        if obs.motion is None:
+            assets.append(f'<mesh name="obs{k}" vertex="{fmt_numbers(obs.hull.world_vertices)}"/>')
+            world.append(obs_geom)
+            continue
+        local = obs.hull.world_vertices - obs.pivot
+        assets.append(f'<mesh name="obs{k}" vertex="{fmt_numbers(local)}"/>')
+        world.append(
+            f'<body name="moving:{obs.name}" mocap="true" pos="{fmt_numbers(obs.pivot)}">'
+            f"{obs_geom}</body>"
+        )
+    return assets, world
+
+
+def build_mjcf(robot: RobotModel, scene: Scene, margin: float = 0.0) -> str:
+    """MJCF text of ``robot`` in ``scene``: obstacles as world geoms, one body per link with its
+    hull as a convex mesh, the payload on the flange. Robot geoms collide only with obstacle
+    geoms (contype/conaffinity), with contact ``margin`` (m). A moving obstacle is a mocap
+    body ``moving:<name>`` at its home pivot, its hull in the body frame."""
+    check_3d(scene)
+    assets, world = _obstacle_elements(scene, margin)
     hulls = [*robot.links, robot.payload_hull]
     names = robot.hull_names
     for k, h in enumerate(hulls):
@@ -190,7 +209,27 @@ class MujocoSimulator(Simulator):
                 if self._is_robot[i] and not self._is_robot[j] and (i, j) not in self._ignored:
                     self._report[i, j] = self._report[j, i] = True
         self._payload_site = self.model.site("payload_centre").id
+        self._mocap = [  # (scene index, mocap index) of each moving obstacle
+            (j, int(self.model.body_mocapid[self.model.body(f"moving:{o.name}").id]))
+            for j, o in enumerate(scene.obstacles)
+            if o.motion is not None
+        ]
+        self.time = 0.0
         self.set_joints(robot.clip(robot.rest))
+
+    def set_time(self, t: float) -> None:
+        """Move every moving obstacle's mocap body to its pose at time ``t`` (s) and update the
+        contacts (a scene without motions: only the clock)."""
+        if not np.isfinite(t):
+            raise SimulationError(f"simulator time must be finite, got {t!r}")
+        self.time = float(t)
+        if not self._mocap:
+            return
+        st = self.scene.obstacle_states(self.time)
+        for j, m in self._mocap:
+            self.data.mocap_pos[m] = st.pivots[j]
+            self.data.mocap_quat[m] = _quat(st.rotations[j])
+        self._mj.mj_fwdPosition(self.model, self.data)
 
     def set_joints(self, q: ArrayLike) -> None:
         self.data.qpos[:] = self._checked_joints(q)
@@ -257,6 +296,14 @@ class MujocoSimulator(Simulator):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def _quat(r: FloatArray) -> FloatArray:
+    """Unit quaternion (w, x, y, z) (4,) of a rotation matrix (3, 3), full precision."""
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(r).as_quat()
+    return np.array([w, x, y, z])
 
 
 __all__ = ["GL_BACKEND", "MujocoSimulator", "build_mjcf"]

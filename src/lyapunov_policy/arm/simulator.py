@@ -12,6 +12,10 @@ Contacts that are part of the robot's own design are not reported: robot self-co
 base link (fixed, resting on the table) and the links touching obstacles listed in
 ``robot_obstacles`` (the scene's box around the robot's own base, which only the payload must
 keep off).
+
+Obstacles that move (the scene's motions, ``docs/scenes.md#moving-obstacles``) follow the
+simulator's clock: :meth:`Simulator.set_time` puts them at their poses at a time, and their
+contacts count like any other (the MuJoCo back end; PyBullet knows static scenes only).
 """
 
 from __future__ import annotations
@@ -53,6 +57,20 @@ class Simulator(ABC):
 
     robot: RobotModel
     scene: Scene
+    time: float = 0.0  # s, the time the moving obstacles are shown at
+
+    def set_time(self, t: float) -> None:
+        """Put the moving obstacles at their poses at time ``t`` (s); a scene without motions
+        has nothing to move. Raises :class:`SimulationError` for a non-finite time, and where
+        the back end cannot move obstacles while the scene's do."""
+        if not np.isfinite(t):
+            raise SimulationError(f"simulator time must be finite, got {t!r}")
+        if self.scene.moving:
+            raise SimulationError(
+                f"{type(self).__name__} cannot move the obstacles of scene {self.scene.name!r}; "
+                "use the mujoco backend"
+            )
+        self.time = float(t)
 
     @abstractmethod
     def set_joints(self, q: ArrayLike) -> None:

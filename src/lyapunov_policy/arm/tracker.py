@@ -18,6 +18,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from lyapunov_policy.arm.guard import LinkGuard
 from lyapunov_policy.arm.ik import IKSettings, solve_ik, tilt_and_yaw
+from lyapunov_policy.arm.ik_backends import IK_BACKENDS, ik_backend
+from lyapunov_policy.arm.ik_backends import limit_joint_step as _limit_joint_step
 from lyapunov_policy.arm.robot import FloatArray, RobotModel
 from lyapunov_policy.arm.simulator import SimContact, Simulator
 from lyapunov_policy.errors import SimulationError
@@ -35,6 +37,7 @@ class TrackSettings(Settings):
     tolerance: float | None = None  # reached within this distance of the goal, m; None: scene's
     ik_iterations: int = 4  # damped least-squares iterations per via point
     ik_damping: float = 1e-3  # λ of the damped least squares of the tracking steps
+    ik: str = "builtin"  # IK back end of the tracking steps (arm.ik_backends.IK_BACKENDS)
     perturb_step: int | None = None  # step at which the payload is pushed (None: never)
     perturbation: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the push, m (world)
     link_guard: bool = True  # keep every link off the obstacles (velocity damper, see LinkGuard)
@@ -45,6 +48,7 @@ class TrackSettings(Settings):
     def validate(self) -> None:
         self.positive("dt", "tolerance", allow_none=True)
         self.positive("ik_damping", allow_zero=True)
+        self.require(self.ik in IK_BACKENDS, f"ik must be one of {IK_BACKENDS}, got {self.ik!r}")
         self.require(self.steps is None or self.steps >= 0, f"steps must be >= 0, got {self.steps}")
         self.require(
             self.ik_iterations >= 0, f"ik_iterations must be >= 0, got {self.ik_iterations}"
@@ -107,14 +111,6 @@ def _free_pushes(scene: Scene, p: FloatArray, push: FloatArray) -> FloatArray:
     return out
 
 
-def _limit_joint_step(robot: RobotModel, q: FloatArray, q_new: FloatArray, dt: float) -> FloatArray:
-    """q_new (B, n) moved back toward q (B, n) so that no joint exceeds its top speed (each
-    row's direction kept)."""
-    dq = q_new - q
-    ratio = np.max(np.abs(dq) / (robot.max_speed * dt), axis=1, keepdims=True)
-    return robot.clip(q + dq / np.maximum(ratio, 1.0))
-
-
 def track(
     sim: Simulator,
     policy: Policy,
@@ -126,10 +122,12 @@ def track(
 
     Each step reads the payload position p from the simulator, asks the policy for v(p), and
     tracks the via point p + v·dt with a few damped least-squares IK iterations warm-started at
-    the current joints (payload orientation held, up to a turn about the vertical when
-    ``robot.free_yaw``; joint limits respected), lets the :class:`LinkGuard` correct the step
-    so that no link closes in on an obstacle (``link_guard``), then limits the joint change to
-    the joint speeds. With ``perturb_step`` the payload is pushed by
+    the current joints (or one QP step of mink or pink, ``ik``; see
+    :mod:`~lyapunov_policy.arm.ik_backends`) (payload orientation held, up to a turn about the
+    vertical when ``robot.free_yaw``; joint limits and speeds respected), lets the
+    :class:`LinkGuard` correct the step so that no link closes in on an obstacle
+    (``link_guard``), then limits the joint change to the joint speeds. With ``perturb_step``
+    the payload is pushed by
     ``perturbation`` (m) at that step: the arm is moved there by IK at once (a push is not
     bound by the joint speeds) and the policy resumes from wherever the push left it. This is
     :func:`track_batch` for one start, with the whole joint path kept.
@@ -308,7 +306,12 @@ class _Lockstep:
         B = len(x0)
         self.ik_full = IKSettings()  # placing the arm (start, push): converge tightly
         q = _start_joints(robot, x0, self.ik_full)
-        self.ik_step = IKSettings(damping=s.ik_damping, iterations=s.ik_iterations, tolerance=1e-9)
+        # the tracking steps: the builtin's few damped least-squares iterations, or a QP library
+        self.ik_step = (
+            ik_backend("builtin", robot, damping=s.ik_damping, iterations=s.ik_iterations)
+            if s.ik == "builtin"
+            else ik_backend(s.ik, robot)
+        )
         self.guard = (
             LinkGuard(robot, scene, s.guard_distance, s.guard_activation, s.guard_gain)
             if s.link_guard
@@ -366,8 +369,7 @@ class _Lockstep:
             return target, solve_ik(robot, target, q0=qa, settings=self.ik_full).q
         v = np.asarray(self.policy(pa), dtype=np.float64).reshape(len(idx), 3)
         target = pa + v * self.dt
-        q_new = solve_ik(robot, target, q0=qa, settings=self.ik_step).q
-        q_new = _limit_joint_step(robot, qa, q_new, self.dt)
+        q_new = self.ik_step.step(qa, target, self.dt)  # within the joint limits and speeds
         if self.guard is not None:
             dq, changed = self.guard(qa, q_new - qa)
             q_new = _limit_joint_step(robot, qa, qa + dq, self.dt)

@@ -16,6 +16,7 @@ axes); the home pose is ``[pivot, 0]``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -26,6 +27,7 @@ from scipy.spatial.transform import Rotation
 from lyapunov_policy.avoidance.single import ObstacleMotion
 from lyapunov_policy.errors import GeometryError
 from lyapunov_policy.scene.clearance import clearance_for
+from lyapunov_policy.scene.displace import planar_displacements, transform_points
 from lyapunov_policy.scene.motion import ObstacleStates
 from lyapunov_policy.scene.scene import Scene
 
@@ -51,6 +53,7 @@ class MovingObstacles:
             raise GeometryError(f"scene {scene.name!r} has no obstacles to move")
         self.scene = scene
         self.names = tuple(o.name for o in scene.obstacles)
+        self._names = list(self.names)
         self._index = {n: j for j, n in enumerate(self.names)}
         self._all = np.arange(len(self.names))
         self.home_references = np.asarray(home_references, dtype=np.float64)
@@ -86,16 +89,21 @@ class MovingObstacles:
         shown = self._shown
         same = shown is not None and (
             (rot is shown[0] and trans is shown[1])  # an update of the velocities only
-            or (np.array_equal(rot, shown[0]) and np.array_equal(trans, shown[1]))
+            or (  # the same poses again: worth checking where moving them means a rebuild
+                self.path == "rebuild"
+                and np.array_equal(rot, shown[0])
+                and np.array_equal(trans, shown[1])
+            )
         )
         if not same:
             if self.path == "set_displacements":
-                self.kernel.set_displacements(rot, trans)
+                # parse_update and Scene.obstacle_states build exact rotations of checked poses
+                self.kernel.set_displacements(rot, trans, trusted=True)
             else:
                 hulls = [h.at(trans[j], rot[j]) for j, h in enumerate(self.scene.obstacle_hulls)]
                 self.kernel = clearance_for(self.scene.robot, hulls)
             self._shown = (rot, trans)  # states never change their arrays
-            self.references = states.transform_points(self.home_references)
+            self.references = transform_points(rot, trans, self.home_references)
             self._moved_points = None
         self.states = states
 
@@ -214,15 +222,8 @@ class MovingObstacles:
     def _displacements(self, vals: FloatArray, home: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Rotations (K, d, d) and translations (K, d) that put pivots at home (K, d) at the
         poses ``vals`` (K, 3 | 6): R p + t with t = pose − R·home."""
-        k, d = home.shape
-        if d == 2:
-            c, s = np.cos(vals[:, 2]), np.sin(vals[:, 2])
-            rot = np.empty((k, 2, 2))
-            rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = c, -s, s, c
-            trans = np.empty((k, 2))
-            trans[:, 0] = vals[:, 0] - (c * home[:, 0] - s * home[:, 1])
-            trans[:, 1] = vals[:, 1] - (s * home[:, 0] + c * home[:, 1])
-            return rot, trans
+        if home.shape[1] == 2:
+            return planar_displacements(vals, home)
         rot = Rotation.from_euler("ZYX", vals[:, 5:2:-1]).as_matrix()
         return rot, vals[:, :3] - np.einsum("jde,je->jd", rot, home)
 
@@ -232,13 +233,14 @@ class MovingObstacles:
         """(indices (K,), values (K, width)) of a by-name dict or a full (J, width) array."""
         if isinstance(given, Mapping):
             names = list(given)
-            for n in names:
-                if n not in self._index:
-                    raise GeometryError(
-                        f"update: unknown obstacle {n!r} in the {what}s (obstacles: "
-                        f"{', '.join(self.names)})"
-                    )
-            idx = np.array([self._index[n] for n in names], dtype=np.intp)
+            in_order = names == self._names  # every obstacle in scene order: nothing to sort
+            if not in_order:
+                for n in names:
+                    if n not in self._index:
+                        raise GeometryError(
+                            f"update: unknown obstacle {n!r} in the {what}s (obstacles: "
+                            f"{', '.join(self.names)})"
+                        )
             try:  # one array for all (fast); a ragged or bad entry is found one by one below
                 vals = np.array([given[n] for n in names], dtype=np.float64)
             except (TypeError, ValueError):
@@ -246,9 +248,13 @@ class MovingObstacles:
             if vals.shape != (len(names), width):
                 self._bad_entry(given, names, width, what)
                 vals = vals.reshape(len(names), width)  # no names: an empty update
-            if len(names) == len(self.names):  # every obstacle (names are unique): scene order
-                order = np.argsort(idx)
+            if in_order:
+                idx = self._all
+            elif len(names) == len(self.names):  # every obstacle (names are unique): sort
+                order = np.argsort([self._index[n] for n in names])
                 names, vals, idx = [names[k] for k in order], vals[order], self._all
+            else:
+                idx = np.array([self._index[n] for n in names], dtype=np.intp)
         else:
             try:
                 vals = np.asarray(given, dtype=np.float64)
@@ -264,7 +270,7 @@ class MovingObstacles:
                 )
             idx = self._all
             names = list(self.names)
-        if not np.isfinite(vals).all():
+        if not math.isfinite(vals.sum()) and not np.isfinite(vals).all():  # the sum: cheaper
             row = int(np.argwhere(~np.isfinite(vals))[0][0])
             raise GeometryError(
                 f"update: obstacle {names[row]!r}: the {what} {vals[row].tolist()} is not finite"

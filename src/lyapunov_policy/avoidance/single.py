@@ -216,17 +216,26 @@ def _escape_one(
 
 
 def _bound_one(
-    u0: float, u1: float, faces: list[tuple[float, float, float, bool]], kappa: float, dt: float
+    u0: float,
+    u1: float,
+    faces: list[Face],
+    kappa: float,
+    dt: float,
+    speeds: list[float] | None = None,
 ) -> tuple[float, float]:
-    """Twin of :func:`~lyapunov_policy.avoidance.step_bound.bound_step` for one 2D velocity;
-    ``faces`` as (e, n_x, n_y, bounded)."""
+    """Twin of :func:`~lyapunov_policy.avoidance.step_bound.bound_step` for one 2D velocity
+    (m/s); ``faces`` as (e, n_x, n_y, bounded), ``speeds`` the faces' normal speeds n·v (m/s)
+    towards the robot, or None for static faces (the twin's ``bound.speeds is None``: fewer
+    sweeps, no speed offset)."""
     b = [kappa * max(e - STEP_FLOOR, 0.0) / dt for e, _, _, _ in faces]
+    if speeds is not None:
+        b = [bk - sp for bk, sp in zip(b, speeds, strict=True)]
     if not any(
         on and u0 * nx + u1 * ny < -bk for (_, nx, ny, on), bk in zip(faces, b, strict=True)
     ):
         return u0, u1
     order = sorted(range(len(faces)), key=lambda k: -b[k] if faces[k][3] else math.inf)
-    for _ in range(BOUND_SWEEPS):
+    for _ in range(BOUND_SWEEPS if speeds is None else MOVING_SWEEPS):
         for k in order:
             _, nx, ny, on = faces[k]
             missing = -b[k] - (u0 * nx + u1 * ny)
@@ -236,7 +245,8 @@ def _bound_one(
     scale = 1.0
     for (_, nx, ny, on), bk in zip(faces, b, strict=True):
         un = u0 * nx + u1 * ny
-        if on and un < -bk - slack:
+        # Scaling cannot meet a face that approaches faster than allowed (bk < 0: moving only).
+        if on and un < -bk - slack and bk >= 0.0:
             scale = min(scale, bk / -un)
     return u0 * scale, u1 * scale
 
@@ -330,38 +340,10 @@ def velocity_moving(
     speeds = speeds if s.step_bound else []
     speeds += [0.0] * (len(faces) - len(speeds))
     if faces:
-        u0, u1 = _bound_moving_one(u0, u1, faces, speeds, s.kappa, sm.dt)
+        u0, u1 = _bound_one(u0, u1, faces, s.kappa, sm.dt, speeds)
     if s.respect_velocity_limit:
         u0, u1 = _limit_towards_one(u0, u1, anchor, sm._vlim, faces, speeds, s.kappa, sm.dt)
     return u0, u1
-
-
-def _bound_moving_one(
-    u0: float, u1: float, faces: list[Face], speeds: list[float], kappa: float, dt: float
-) -> tuple[float, float]:
-    """Twin of :func:`~lyapunov_policy.avoidance.step_bound.bound_step` with face speeds."""
-    b = [
-        kappa * max(e - STEP_FLOOR, 0.0) / dt - sp
-        for (e, _, _, _), sp in zip(faces, speeds, strict=True)
-    ]
-    if not any(
-        on and u0 * nx + u1 * ny < -bk for (_, nx, ny, on), bk in zip(faces, b, strict=True)
-    ):
-        return u0, u1
-    order = sorted(range(len(faces)), key=lambda k: -b[k] if faces[k][3] else math.inf)
-    for _ in range(MOVING_SWEEPS):
-        for k in order:
-            _, nx, ny, on = faces[k]
-            missing = -b[k] - (u0 * nx + u1 * ny)
-            if on and missing > 0.0:
-                u0, u1 = u0 + missing * nx, u1 + missing * ny
-    slack = BOUND_SLACK * math.hypot(u0, u1)
-    scale = 1.0
-    for (_, nx, ny, on), bk in zip(faces, b, strict=True):
-        un = u0 * nx + u1 * ny
-        if on and un < -bk - slack and bk >= 0.0:
-            scale = min(scale, bk / -un)
-    return u0 * scale, u1 * scale
 
 
 def _limit_towards_one(
@@ -380,7 +362,7 @@ def _limit_towards_one(
     a0 = min(max(anchor[0], -vlim[0]), vlim[0])
     a1 = min(max(anchor[1], -vlim[1]), vlim[1])
     if faces:
-        a0, a1 = _bound_moving_one(a0, a1, faces, speeds, kappa, dt)
+        a0, a1 = _bound_one(a0, a1, faces, kappa, dt, speeds)
     alpha = 1.0
     for ui, ai, li in ((u0, a0, vlim[0]), (u1, a1, vlim[1])):
         if abs(ui) > li:

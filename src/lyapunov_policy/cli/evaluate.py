@@ -78,8 +78,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     lyap: dict[str, object] = {}
     if args.epochs is not None:
         lyap["epochs"] = args.epochs
-    if args.time_budget is not None:
-        lyap["time_budget"] = args.time_budget
+    if args.time_budget is not None:  # a wall budget replaces the default CPU budget
+        lyap["time_budget"], lyap["cpu_budget"] = args.time_budget, None
     check_outputs([("--outdir", args.outdir, "directory")], [args.scene])
     methods = args.methods
     scene = load_scene(args.scene)
@@ -93,6 +93,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         "methods": methods,
         "modulation": modulation_overrides(args),
     }
+    if scene.moving and scene.dimension == 3:  # the arm among moving obstacles
+        return _reproduce_arm_moving(args, scene, common)
     if scene.moving:  # moving obstacles: train on the static part, run among the moving ones
         return _reproduce_moving(args, scene, common)
     if scene.dimension == 3:  # the arm experiment (Meca500): trajopt in joint space, simulation
@@ -164,6 +166,42 @@ def _reproduce_moving(args: argparse.Namespace, scene: Any, common: dict[str, An
         progress=not args.quiet,
         settings=MovingSettings(modulation=common.pop("modulation")),
         **{k: v for k, v in common.items() if k not in ("force", "progress")},
+    )
+    print(f"report: {moving['files'][1]}")
+    summarize(args, {"scene": scene.name, "outdir": str(args.outdir), **moving})
+    return 0
+
+
+def _reproduce_arm_moving(args: argparse.Namespace, scene: Any, common: dict[str, Any]) -> int:
+    """``reproduce`` of a 3D arm scene whose obstacles move (:func:`~lyapunov_policy.
+    experiments.arm_moving.reproduce_arm_moving`): trains on the static part (``--demos``,
+    ``--methods`` with lyapunov), simulates ``--random-starts`` starts at every speed."""
+    from lyapunov_policy.errors import LyapunovPolicyError
+    from lyapunov_policy.experiments.arm_moving import ArmMovingSettings, reproduce_arm_moving
+
+    if args.guarantees or args.mse_from:
+        raise LyapunovPolicyError(
+            f"--guarantees, --mse-from: not available for scene {scene.name!r}, whose obstacles "
+            "move (its reproduce trains on the static part and simulates among the moving "
+            "obstacles)"
+        )
+    robot = None
+    if args.robot is not None:
+        from lyapunov_policy.arm.from_scene import robot_from_scene
+
+        robot = robot_from_scene(scene, args.robot)
+    settings = ArmMovingSettings(
+        random_starts=args.random_starts, seed=args.seed, modulation=common.pop("modulation")
+    )
+    moving = reproduce_arm_moving(
+        scene,
+        args.outdir,
+        force=common.pop("force"),
+        progress=common.pop("progress"),
+        robot=robot,
+        settings=settings,
+        demos=args.demos,
+        **common,
     )
     print(f"report: {moving['files'][1]}")
     summarize(args, {"scene": scene.name, "outdir": str(args.outdir), **moving})
@@ -246,7 +284,12 @@ def _register_reproduce(sub: Subparsers) -> None:
         help="comma-separated methods to run (lyapunov, seds)",
     )
     r.add_argument("--epochs", type=_epochs, default=None, help="Lyapunov training epoch budget")
-    r.add_argument("--time-budget", type=_seconds, default=None, help="Lyapunov training seconds")
+    r.add_argument(
+        "--time-budget",
+        type=_seconds,
+        default=None,
+        help="Lyapunov training wall seconds (default: 240 s of CPU time)",
+    )
     r.add_argument(
         "--guarantees",
         action="store_true",
@@ -273,6 +316,13 @@ def _register_reproduce(sub: Subparsers) -> None:
         "by new demonstrations and retraining, at most this many rounds (default 3; 0: off; "
         "skipped with --guarantees)",
     )
+    _add_arm_arguments(r)
+    add_avoidance_arguments(r, "the +avoid variants")
+    r.set_defaults(func=_cmd_reproduce)
+
+
+def _add_arm_arguments(r: argparse.ArgumentParser) -> None:
+    """reproduce's options for the 3D arm scenes."""
     r.add_argument(
         "--demos",
         type=_positive_int,
@@ -302,8 +352,6 @@ def _register_reproduce(sub: Subparsers) -> None:
         help="3D arm scenes: the arm's URDF file (or pybullet_data:REL), in place of the "
         "scene's [robot] urdf (default: the scene's arm, else the Meca500)",
     )
-    add_avoidance_arguments(r, "the +avoid variants")
-    r.set_defaults(func=_cmd_reproduce)
 
 
 def _register_plot_mse(sub: Subparsers) -> None:

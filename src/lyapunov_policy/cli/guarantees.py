@@ -131,6 +131,8 @@ def _cmd_certify(args: argparse.Namespace) -> int:
             ("time_budget", args.time_budget),
             ("max_memory_gb", args.max_memory),
             ("cell_batch", args.cell_batch),
+            ("goal_depth", args.goal_depth),
+            ("goal_radius", args.goal_radius),
         )
         if v is not None
     }
@@ -163,7 +165,9 @@ def _cmd_certify(args: argparse.Namespace) -> int:
         f"certified (at least {100 * summary['certified_fraction_lower']:.3f}% of the free "
         f"area, boundary cells counted as free); rho {cert.rho:.6g} (region of attraction "
         f"{100 * summary['region_of_attraction_fraction']:.2f}% of the free area), "
-        f"rho_sublevel {cert.rho_sublevel:.6g}; leaves: {counts}; {cert.elapsed:.1f} s"
+        f"rho_sublevel {cert.rho_sublevel:.6g}, rho_free {cert.rho_free:.6g}; invariant set "
+        f"{100 * summary['invariant_fraction']:.2f}% of the free area; leaves: {counts}; "
+        f"{cert.elapsed:.1f} s"
     )
     out.mkdir(parents=True, exist_ok=True)
     cert.save(out / "certificate.json")
@@ -273,6 +277,18 @@ def _certify_parser(sub: Any) -> None:
         type=bounded_int(0, MAX_BOUNDARY_DEPTH),
         default=2,
         help="further splits of cells on an obstacle's boundary (default 2)",
+    )
+    p.add_argument(
+        "--goal-depth",
+        type=bounded_int(0, MAX_BOUNDARY_DEPTH),
+        help="further splits of undecided cells near the goal (default 2)",
+    )
+    p.add_argument(
+        "--goal-radius",
+        type=_positive(float),
+        metavar="M",
+        help="m, the ball around the goal excluded from the certificate (default: the scene's "
+        "rollout tolerance)",
     )
     p.add_argument(
         "--bound",

@@ -12,8 +12,11 @@ from lyapunov_policy.cli._types import Subparsers
 def shape_summary(hull: Any) -> str:
     """A hull in words: its exact shape (circle, capsule, sphere, ellipse) or its vertex count."""
     semi_axes = getattr(hull, "semi_axes", None)
+    kind = getattr(hull, "kind", "ellipse")  # scene.solids: "ellipsoid", "exact_cylinder"
+    if kind == "exact_cylinder":
+        return f"exact cylinder, radius {hull.radius:g} m, height {2 * hull.half_height:g} m"
     if semi_axes is not None and len(semi_axes):
-        return f"ellipse, semi-axes {[round(float(a), 6) for a in semi_axes]} m"
+        return f"{kind}, semi-axes {[round(float(a), 6) for a in semi_axes]} m"
     radius = float(getattr(hull, "radius", 0.0))
     if radius > 0.0:
         core = getattr(hull, "core", ())

@@ -17,7 +17,11 @@ its support function: ``a·c + r_j‖a‖ − b ≤ 0`` for the core's vertices 
 condition that the half-space ``a·y ≤ b`` contains C_j (``‖a‖`` is smoothed as
 ``sqrt(‖a‖² + 1e-16)``, which only makes it stricter, by ≤ 1e-8·r_j). An exact ellipse
 ``E = {c + A z : ‖z‖ ≤ 1}`` adds its support function ``c·a + sqrt(‖Aᵀa‖² + 1e-16)`` to the
-rows of ``C_j = E ⊕ (−R)`` (one row per robot core vertex), again exact up to that smoothing.
+rows of ``C_j = E ⊕ (−R)`` (one row per robot core vertex), again exact up to that smoothing;
+an ellipse robot adds its own ``sqrt(‖A_Rᵀa‖² + 1e-16)`` the same way (the rows are then the
+obstacle's core points). The 3D ellipsoids and exact cylinders
+(:mod:`lyapunov_policy.scene.solids`) enter through the same terms (a cylinder's disc is a
+rank-2 A, its axis segment two of the core points).
 
 Why the squared steps, and the proof that these constraints keep the whole segment clear and
 lose no feasible path: :see docs/trajopt.md.
@@ -210,6 +214,9 @@ class Planner:
                     at_a = ca.mtimes(ca.DM(ell.matrix.T), a)
                     support = support + ca.dot(ca.DM(ell.centre), a)
                     support = support + ca.sqrt(ca.sumsqr(at_a) + _NORM_EPS)
+                    if ell.matrix2 is not None:  # an ellipse robot's ‖A_Rᵀa‖ as well
+                        at2 = ca.mtimes(ca.DM(ell.matrix2.T), a)
+                        support = support + ca.sqrt(ca.sumsqr(at2) + _NORM_EPS)
                 g.append(support)
                 lbg.extend([-np.inf] * verts.shape[0])
                 ubg.extend([0.0] * verts.shape[0])
@@ -260,6 +267,9 @@ class Planner:
             if ell is not None:  # the support function of the ellipse
                 w = a[:, j] @ ell.matrix
                 b[:, j] += a[:, j] @ ell.centre + np.sqrt(np.einsum("nd,nd->n", w, w) + _NORM_EPS)
+                if ell.matrix2 is not None:
+                    w2 = a[:, j] @ ell.matrix2
+                    b[:, j] += np.sqrt(np.einsum("nd,nd->n", w2, w2) + _NORM_EPS)
         return a, b
 
     def plan(self, start: ArrayLike, dt: float | None = None) -> TrajOptResult:

@@ -24,6 +24,7 @@ from lyapunov_policy.deploy.fast import ControlStep, Precision
 from lyapunov_policy.deploy.fast_guard import FastGuard
 from lyapunov_policy.deploy.fast_ik import FastIK
 from lyapunov_policy.deploy.fast_jit import jit
+from lyapunov_policy.errors import ExportError
 from lyapunov_policy.policy import Policy
 from lyapunov_policy.scene.scene import Scene
 
@@ -68,6 +69,12 @@ class ArmControlCycle:
         compiled: bool | None = None,
     ) -> None:
         s = settings if settings is not None else TrackSettings()
+        if s.ik != "builtin":
+            raise ExportError(
+                f"ArmControlCycle: TrackSettings.ik = {s.ik!r}; the compiled cycle runs the "
+                "builtin IK law only. Use ik='builtin' here, or run the tracker "
+                "(arm.tracker.track) for the mink/pink back ends"
+            )
         self.robot, self.settings = robot, s
         self.dt = float(scene.evaluation.dt if s.dt is None else s.dt)
         self.step = ControlStep(policy, dtype, compiled)

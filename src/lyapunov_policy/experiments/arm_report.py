@@ -145,16 +145,44 @@ def _guarantees(g: dict[str, Any] | None) -> str:
     the training starts lie, or "" without ``--guarantees``."""
     if g is None:
         return ""
-    text = GUARANTEES.substitute(guarantees_data(g))
-    region = g["certificate"].get("start_region")
+    data = guarantees_data(g)
+    roa = g["certificate"]["region_of_attraction_fraction"]
+    if roa is not None and 0 <= roa < 5e-5:  # "0.00%" would read as "none at all"
+        data["roa"] = f"{100 * roa:.2g}% (ρ is small: a tiny sublevel set)"
+    text = GUARANTEES.substitute(data)
+    if not g["refinement"]["rounds"]:
+        text = text.replace(
+            _ROUND_HEADER,
+            "No refinement round ran: the falsifier found no counterexample of the searched "
+            "kinds in the trained policy.\n",
+        )
+    cert = g["certificate"]
+    if "invariant_fraction" in cert:
+        text += (
+            f"\nCertified invariant set S (certified cells whose one-step reach boxes stay "
+            f"in S or goal cells; every nominal rollout from S reaches the goal cells): "
+            f"{_pct(cert['invariant_fraction'])} of the free area.\n"
+        )
+    region = cert.get("start_region")
     if region:
         text += (
             f"\nTraining starts in the certified region {{V < ρ}}: {region['in_region']} of "
             f"{region['starts']}; in {{V < ρ_free}} (every free cell below it certified): "
             f"{region['in_free_sublevel']} of {region['starts']} (largest V at a start "
-            f"{region['max_value']:.4g}; ρ {region['rho']}, ρ_free {region['rho_free']}).\n"
+            f"{region['max_value']:.4g}; ρ {region['rho']}, ρ_free {region['rho_free']})"
         )
+        if "in_invariant" in region:
+            text += f"; in S ∪ {{V < ρ}}: {region['in_invariant']} of {region['starts']}"
+        text += ".\n"
     return text
+
+
+#: The header of the refinement rounds' table of :data:`GUARANTEES` (left out without rounds).
+_ROUND_HEADER = (
+    "| round | counterexamples found | starts tried | demonstrations added "
+    "| training | counterexamples after |\n"
+    "|---|---|---|---|---|---|\n"
+)
 
 
 def _lines(lines: Any) -> str:

@@ -63,6 +63,8 @@ CERTIFICATE_KEYS = (
     "rho_free",
     "region_of_attraction_area",
     "region_of_attraction_fraction",
+    "invariant_area",
+    "invariant_fraction",
     "free_area",
     "counts",
     "areas",
@@ -148,12 +150,14 @@ def run_arm_guarantees(
 def _start_region(cert: Any, policy: Policy, demos: Demonstrations) -> dict[str, Any]:
     """Whether the demonstrations' starts lie in the certified sublevel sets: the region of
     attraction {x in a certified cell : V(x) < ρ} and {x in a certified cell :
-    V(x) < ρ_free} (every free cell below ρ_free is certified); their count, how many do, the
-    largest V among them."""
+    V(x) < ρ_free} (every free cell below ρ_free is certified), and in the certified region
+    of attraction S ∪ {V < ρ} (``in_invariant``); their count, how many do, the largest V
+    among them."""
     starts = demos.positions[np.concatenate([[0], np.cumsum(demos.lengths)[:-1]])]
     values = policy.batch_value(starts)
     in_rho = cert.in_region(starts, values)
     in_free = cert.in_region(starts, values, level="rho_free")
+    in_inv = cert.in_region(starts, values, level="attraction")
     return jsonable(
         {
             "starts": len(starts),
@@ -161,6 +165,7 @@ def _start_region(cert: Any, policy: Policy, demos: Demonstrations) -> dict[str,
             "contained": bool(in_rho.all()),
             "in_free_sublevel": int(in_free.sum()),
             "contained_free": bool(in_free.all()),
+            "in_invariant": int(in_inv.sum()),
             "max_value": float(values.max()),
             "rho": cert.rho,
             "rho_free": cert.rho_free,

@@ -72,8 +72,11 @@ if TYPE_CHECKING:
 #: it fits the four shapes of issue #20 slightly better but left 142 of Line's 256 grid starts
 #: at spurious attractors; BENCHMARKS.md, LASA); ``goal_radius`` = the benchmark's 1 mm
 #: tolerance exempts the last pairs, where recordings overshoot the origin by a fraction of a
-#: millimetre and come back. The older radial condition (``workspace_points``) stays
-#: available through ``method_settings``.
+#: millimetre and come back; ``init_gain`` 3 starts φ's first layer 3× sharper (docs/learning.md:
+#: the same architecture, finer detail early; on the four shapes of issue #20, all 7 demos, it
+#: fit slightly better in less CPU time with 0 spurious attractors there and on Line, where 6
+#: fit worse; BENCHMARKS.md, LASA). The older radial condition
+#: (``workspace_points``) stays available through ``method_settings``.
 DEFAULT_METHOD_SETTINGS: dict[str, dict[str, Any]] = {
     "lyapunov": {
         "cpu_budget": 55.0,
@@ -84,6 +87,7 @@ DEFAULT_METHOD_SETTINGS: dict[str, dict[str, Any]] = {
         "guide_points": 256,
         "guide_weight": 2.0,
         "goal_radius": 1.0,
+        "init_gain": 3.0,
     },
     "seds": {},
 }

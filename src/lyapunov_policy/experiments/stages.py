@@ -36,10 +36,20 @@ from lyapunov_policy.settings import Settings
 logger = get_logger(__name__)
 
 METHODS: tuple[Method, ...] = ("lyapunov", "seds")  # in the order of the reports
-#: What reproduce asks of fit_lyapunov unless told otherwise: a wall-time budget that keeps the
+#: What reproduce asks of fit_lyapunov unless told otherwise: a CPU-time budget that keeps the
 #: whole experiment within minutes on a laptop CPU, and one torch thread (the 128-wide network's
-#: small matrix products run faster on one thread than on two contended ones).
-LYAPUNOV_DEFAULTS: dict[str, Any] = {"time_budget": 240.0, "threads": 1}
+#: small matrix products run faster on one thread than on two contended ones). CPU time, not wall
+#: time: a machine shared with other jobs trains the same number of epochs, only later (a wall
+#: budget of 240 s gave the Panda 16 epochs at load 12–15 instead of ~100). The stopping rule
+#: waits 300 epochs for an objective gain of 1e-5: fit_lyapunov's own default (50 epochs,
+#: 1e-3) stopped hallway after 13 CPU s at a held-out median unit-vector MSE of 4.8e-4 (SEDS
+#: 1.1e-3); training on to convergence reached 1.6e-5 in 179 CPU s (BENCHMARKS.md, 2026-12-22).
+LYAPUNOV_DEFAULTS: dict[str, Any] = {
+    "cpu_budget": 240.0,
+    "threads": 1,
+    "patience": 300,
+    "tol": 1e-5,
+}
 #: Most rounds the repair stage accepts (``repair_rounds``; the CLI's ``MAX_ROUNDS``).
 MAX_REPAIR_ROUNDS = 1000
 

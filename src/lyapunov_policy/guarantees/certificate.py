@@ -55,6 +55,10 @@ class Certificate:
     #: {x in a leaf proven free : V(x) < rho_free} ⊆ certified ∪ goal cells: the least lower
     #: bound of V over the refuted and undecided leaves (+inf without any)
     rho_free: float = math.inf
+    #: (N,) the leaves of the certified invariant set S (docs: "Region of attraction"): every
+    #: Euler rollout of the nominal policy from a point of them stays in them until it enters a
+    #: goal leaf, and does; None: not computed (all False)
+    invariant: NDArray[np.bool_] | None = None
 
     @property
     def areas(self) -> FloatArray:
@@ -97,6 +101,19 @@ class Certificate:
         inside = (self.status == CERTIFIED) & (self.value_upper < self.rho)
         return float(self.areas[inside].sum())
 
+    @property
+    def invariant_mask(self) -> NDArray[np.bool_]:
+        """(N,) the leaves of the certified invariant set S (all False where not computed)."""
+        if self.invariant is None:
+            return np.zeros(len(self.status), dtype=bool)
+        return np.asarray(self.invariant, dtype=bool)
+
+    @property
+    def invariant_area(self) -> float:
+        """Volume of the certified invariant set S (a region of attraction of the goal cells
+        that need not be a sublevel set of V)."""
+        return float(self.areas[self.invariant_mask].sum())
+
     def in_region(
         self, points: FloatArray, values: FloatArray | None = None, level: str = "rho"
     ) -> NDArray[np.bool_]:
@@ -104,9 +121,14 @@ class Certificate:
         ``rho`` (the certified region of attraction) or, with ``level="rho_free"``,
         ``rho_free``: in a certified leaf and with ``values`` (V at the points, float64) below
         c, or, without ``values``, in a certified leaf whose upper bound of V is below c
-        (sound, more conservative)."""
-        c = {"rho": self.rho, "rho_free": self.rho_free}[level]
+        (sound, more conservative). ``level="invariant"``: in a leaf of the certified
+        invariant set S (``values`` unused); ``"attraction"``: in S or in the ρ region (the
+        union of the two invariant sets, the certified region of attraction)."""
         x = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        if level in ("invariant", "attraction"):
+            inside = self._in_leaves(x, np.flatnonzero(self.invariant_mask))
+            return inside | self.in_region(x, values) if level == "attraction" else inside
+        c = {"rho": self.rho, "rho_free": self.rho_free}[level]
         cert = np.flatnonzero(self.status == CERTIFIED)
         lo, hi, v_hi = self.lower[cert], self.upper[cert], self.value_upper[cert]
         inside = np.zeros(len(x), dtype=bool)
@@ -117,6 +139,15 @@ class Certificate:
             inside[i : i + 256] = ok.any(axis=1)
         if values is not None:
             inside &= np.asarray(values, dtype=np.float64) < c
+        return inside
+
+    def _in_leaves(self, x: FloatArray, leaves: NDArray[np.intp]) -> NDArray[np.bool_]:
+        """(N,) whether each point (N, d) lies in one of the (closed) ``leaves``."""
+        lo, hi = self.lower[leaves], self.upper[leaves]
+        inside = np.zeros(len(x), dtype=bool)
+        for i in range(0, len(x), 256):
+            p = x[i : i + 256, None, :]
+            inside[i : i + 256] = np.all((p >= lo[None]) & (p <= hi[None]), axis=2).any(axis=1)
         return inside
 
     def summary(self) -> dict[str, Any]:
@@ -136,6 +167,8 @@ class Certificate:
             "region_of_attraction_fraction": (
                 self.region_of_attraction_area / free if free > 0 else 0.0
             ),
+            "invariant_area": self.invariant_area,
+            "invariant_fraction": self.invariant_area / free if free > 0 else 0.0,
             "counterexamples": len(self.counterexamples),
             "elapsed": self.elapsed,
             "settings": self.settings,
@@ -160,6 +193,7 @@ class Certificate:
             "status": names[self.status],
             "value_lower": self.value_lower,
             "value_upper": self.value_upper,
+            "invariant": self.invariant_mask,
         }
         target = Path(path)
         with atomic_path(target) as tmp, open(tmp, "w", encoding="utf-8") as f:

@@ -64,7 +64,7 @@ from lyapunov_policy.guarantees.levels import (
     leaf_rows,
     linear_mode,
 )
-from lyapunov_policy.guarantees.region import region_levels
+from lyapunov_policy.guarantees.region import invariant_leaves, region_levels
 from lyapunov_policy.guarantees.store import RunStore
 from lyapunov_policy.learning.lyapunov import LyapunovPolicy
 from lyapunov_policy.log import get_logger
@@ -422,6 +422,7 @@ def _certificate(run: _Run, store: RunStore, last: int) -> Certificate:
     m_lo = l_idx // factor
     m_hi = -(-(l_idx + l_size[:, None]) // factor)  # rounded outwards
     rho, rho_sub = region_levels(run.ivl, scene, m_lo, m_hi, status, v_lo, reach, run.mask_shape)
+    invariant, sweeps = invariant_leaves(scene, m_lo, m_hi, status, reach, run.mask_shape)
     ref = (status == REFUTED) & (kind >= 0)
     open_ = (status == REFUTED) | (status == UNDECIDED)
     rho_free = max(float(v_lo[open_].min()), 0.0) if open_.any() else math.inf
@@ -436,6 +437,7 @@ def _certificate(run: _Run, store: RunStore, last: int) -> Certificate:
         rho=rho,
         rho_sublevel=rho_sub,
         rho_free=rho_free,
+        invariant=invariant,
         goal=np.asarray(scene.goal, dtype=np.float64).copy(),
         scene_name=scene.name,
         settings=settings_dict(s)
@@ -454,6 +456,7 @@ def _certificate(run: _Run, store: RunStore, last: int) -> Certificate:
             "mask_grid": run.mask_shape.tolist(),
             "goal_reach_radius": _goal_reach(lower, upper, status, scene.goal),
             "memory_estimate_gb": memory_estimate(run) / 1e9,
+            "invariant_sweeps": sweeps,
         },
     )
 

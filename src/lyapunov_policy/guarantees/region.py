@@ -54,6 +54,49 @@ def region_levels(
     return max(rho, 0.0), max(rho_sub, 0.0)
 
 
+def invariant_leaves(
+    scene: Scene,
+    m_lo: NDArray[np.int64],
+    m_hi: NDArray[np.int64],
+    status: NDArray[np.int64],
+    reach: tuple[FloatArray, FloatArray],
+    mask_shape: NDArray[np.int64],
+) -> tuple[NDArray[np.bool_], int]:
+    """(N,) the leaves of the largest certified invariant set S, and the sweeps it took.
+
+    S is the largest set of certified leaves whose reach boxes lie inside the workspace limits
+    and meet no leaf outside S ∪ goal leaves (docs: "Region of attraction", the invariant
+    set): start from every certified leaf, remove those whose reach box leaves the limits, then
+    repeatedly those whose reach box meets a leaf that is neither goal nor in S, until nothing
+    changes (the greatest fixed point). "Meets" is decided on the mask grid as for
+    :func:`region_levels` (``m_lo``/``m_hi`` (N, d) the leaves' mask ranges, rounded outwards),
+    the reach boxes (N, d) ×2 widened by 1e-9 of a mask cell before rounding outwards, so a
+    contact is never missed (S can only come out smaller).
+    """
+    keep = status == CERTIFIED
+    cert = np.flatnonzero(keep)
+    if not len(cert):
+        return keep, 0
+    unit = (scene.upper - scene.lower) / mask_shape
+    r_lo, r_hi = reach[0][cert], reach[1][cert]
+    inside = np.all(r_lo >= scene.lower, axis=1) & np.all(r_hi <= scene.upper, axis=1)
+    keep[cert[~inside]] = False
+    lo = np.clip(np.floor((r_lo - scene.lower) / unit - 1e-9).astype(np.int64), 0, mask_shape)
+    hi = np.clip(np.ceil((r_hi - scene.lower) / unit + 1e-9).astype(np.int64), 0, mask_shape)
+    new = ~keep & (status != GOAL)  # the leaves that left S (or never were in it) last sweep
+    cover = np.zeros(tuple(int(f) for f in mask_shape), dtype=np.int64)
+    sweeps = 0
+    while new.any():
+        sweeps += 1
+        cover |= _cover(m_lo[new], m_hi[new], mask_shape)
+        alive = np.flatnonzero(keep[cert])
+        hit = _meets(cover, lo[alive], hi[alive])
+        new = np.zeros_like(keep)
+        new[cert[alive[hit]]] = True
+        keep &= ~new
+    return keep, sweeps
+
+
 def _cover(
     lo: NDArray[np.int64], hi: NDArray[np.int64], shape: NDArray[np.int64]
 ) -> NDArray[np.int64]:
@@ -112,4 +155,4 @@ def _outside_parts(
     return np.concatenate(slabs_lo), np.concatenate(slabs_hi)
 
 
-__all__ = ["region_levels"]
+__all__ = ["invariant_leaves", "region_levels"]

@@ -153,6 +153,42 @@ class SceneBuilder:
         }
         return self._obstacle(name, {"ellipse": ell}, reference)
 
+    def ellipsoid_obstacle(
+        self, name: str, center: ArrayLike, semi_axes: ArrayLike,
+        rpy: ArrayLike = (0.0, 0.0, 0.0), reference: ArrayLike | None = None,
+    ) -> SceneBuilder:  # fmt: skip
+        """3D: an exact ellipsoid obstacle with ``semi_axes`` (a, b, c) m around ``center``,
+        along the frame turned by ``rpy`` (rad)."""
+        return self._obstacle(name, {"ellipsoid": _solid(center, semi_axes, rpy)}, reference)
+
+    def exact_cylinder_obstacle(
+        self, name: str, center: ArrayLike, radius: float, height: float,
+        axis: ArrayLike = (0.0, 0.0, 1.0), reference: ArrayLike | None = None,
+    ) -> SceneBuilder:  # fmt: skip
+        """3D: an exact round cylinder obstacle (``cylinder_obstacle`` is the prism)."""
+        cyl = {"center": np.asarray(center, dtype=np.float64).ravel().tolist(),
+               "radius": float(radius), "height": float(height),
+               "axis": np.asarray(axis, dtype=np.float64).ravel().tolist()}  # fmt: skip
+        return self._obstacle(name, {"exact_cylinder": cyl}, reference)
+
+    def robot_ellipse(
+        self, semi_axes: ArrayLike, center: ArrayLike = (0.0, 0.0), angle: float = 0.0
+    ) -> SceneBuilder:
+        """2D: the robot as an exact ellipse (it must hold its reference point, the origin)."""
+        self._data["robot"] = {"ellipse": {
+            "center": np.asarray(center, dtype=np.float64).ravel().tolist(),
+            "semi_axes": np.asarray(semi_axes, dtype=np.float64).ravel().tolist(),
+            "angle": float(angle)}}  # fmt: skip
+        return self
+
+    def robot_ellipsoid(
+        self, semi_axes: ArrayLike, center: ArrayLike = (0.0, 0.0, 0.0),
+        rpy: ArrayLike = (0.0, 0.0, 0.0),
+    ) -> SceneBuilder:  # fmt: skip
+        """3D: the robot as an exact ellipsoid (no ellipsoid or exact-cylinder obstacles)."""
+        self._data["robot"] = {"ellipsoid": _solid(center, semi_axes, rpy)}
+        return self
+
     def box_obstacle(
         self, name: str, center: ArrayLike, size: ArrayLike, angle: float | None = None,
         rpy: ArrayLike | None = None, reference: ArrayLike | None = None,
@@ -225,6 +261,12 @@ def _ball(d: int, center: ArrayLike | None, radius: float) -> tuple[str, dict[st
     a ``d``-dimensional scene (the parser checks the centre's size)."""
     c = np.zeros(d) if center is None else np.asarray(center, dtype=np.float64).ravel()
     return ("circle" if d == 2 else "sphere"), {"center": c.tolist(), "radius": float(radius)}
+
+
+def _solid(center: ArrayLike, semi_axes: ArrayLike, rpy: ArrayLike) -> dict[str, Any]:
+    """The ``ellipsoid`` table."""
+    return {key: np.asarray(v, dtype=np.float64).ravel().tolist()
+            for key, v in (("center", center), ("semi_axes", semi_axes), ("rpy", rpy))}  # fmt: skip
 
 
 def _capsule(start: ArrayLike, end: ArrayLike, radius: float) -> dict[str, Any]:

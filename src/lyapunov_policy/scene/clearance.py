@@ -149,16 +149,19 @@ class TranslationalClearance(Displaceable):
         self._tri_n_t = tn.reshape(-1, 3).T.copy()
         self._t_max = t_max
 
-    def set_displacements(self, rotations: ArrayLike, translations: ArrayLike) -> None:
+    def set_displacements(
+        self, rotations: ArrayLike, translations: ArrayLike, *, trusted: bool = False
+    ) -> None:
         """Move the obstacles: obstacle j becomes ``{R_j p + t_j : p in its scene-file
         geometry}`` (rotations (J, d, d), translations (J, d), m; identity = the scene file's
         pose; the robot keeps its rotation). Every later query is exact for the moved obstacles.
         Translations alone shift the feature tables (a few array operations); an obstacle
         with a rotation other than the identity gets its Minkowski difference rebuilt.
         GeometryError (the kernel unchanged) for a wrong shape, a non-finite value or a matrix
-        that is not a rotation."""
+        that is not a rotation; ``trusted`` skips those checks for arrays the caller built and
+        checked itself (float64, right shapes, finite, exact rotations)."""
         d = self.dimension
-        rot, trans = self._check_displacements(rotations, translations)
+        rot, trans = self._check_displacements(rotations, translations, trusted)
         if np.array_equal(rot, np.broadcast_to(np.eye(d), rot.shape)):
             if self._base_tables is None:
                 self._base_tables = self._tables()
@@ -384,15 +387,18 @@ class PlanarClearance(Displaceable):
             ]
         return self._lists
 
-    def set_displacements(self, rotations: ArrayLike, translations: ArrayLike) -> None:
+    def set_displacements(
+        self, rotations: ArrayLike, translations: ArrayLike, *, trusted: bool = False
+    ) -> None:
         """Move the obstacles: obstacle j becomes ``{R_j p + t_j : p in its scene-file
         geometry}`` (rotations (J, 2, 2), translations (J, 2), m; the robot keeps its
         rotation). Each moved core polygon is merged with the robot's by edge angle
         (:func:`~lyapunov_policy.scene.displace.merge_polygons`, O(n + m) per obstacle, numba
         where installed); the reference points move with their obstacles. Every later query
         is exact for the moved obstacles. GeometryError (the kernel unchanged) for a wrong
-        shape, a non-finite value or a matrix that is not a rotation."""
-        rot, trans = self._check_displacements(rotations, translations)
+        shape, a non-finite value or a matrix that is not a rotation; ``trusted`` skips those
+        checks for arrays the caller built and checked itself."""
+        rot, trans = self._check_displacements(rotations, translations, trusted)
         if self._merge is None:
             self._merge = merge_inputs(self.robot, self.base_obstacles)
         a_v, a_n, a_m, b_v, b_n = self._merge

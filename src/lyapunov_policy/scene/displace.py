@@ -24,6 +24,7 @@ from lyapunov_policy.scene.cores import CoreFeatures, c_space_hull, difference_f
 from lyapunov_policy.scene.ellipse import EllipseColumns, EllipseTerms
 from lyapunov_policy.scene.hull import ConvexHull
 from lyapunov_policy.scene.shapes import core_of
+from lyapunov_policy.scene.solid_terms import SolidTerms
 
 FloatArray = NDArray[np.float64]
 F = TypeVar("F", bound=Callable[..., Any])
@@ -114,6 +115,39 @@ def pose_errors(rot: Any, trans: Any, tol: float) -> tuple[int, float, float]:
         if err > tol or abs(det - 1.0) > tol:
             return j, err, det
     return -1, 0.0, 1.0
+
+
+@_jit
+def planar_displacements(poses: Any, home: Any) -> tuple[Any, Any]:
+    """Rotations (K, 2, 2) and translations (K, 2) that put the points ``home`` (K, 2) at the
+    poses (K, 3) ``[x, y, θ]``: ``R(θ) home + t = (x, y)``, so t = (x, y) − R(θ) home."""
+    k = poses.shape[0]
+    rot = np.empty((k, 2, 2))
+    trans = np.empty((k, 2))
+    for j in range(k):
+        c, s = math.cos(poses[j, 2]), math.sin(poses[j, 2])
+        rot[j, 0, 0], rot[j, 0, 1], rot[j, 1, 0], rot[j, 1, 1] = c, -s, s, c
+        trans[j, 0] = poses[j, 0] - (c * home[j, 0] - s * home[j, 1])
+        trans[j, 1] = poses[j, 1] - (s * home[j, 0] + c * home[j, 1])
+    return rot, trans
+
+
+def transform_points(
+    rotations: FloatArray, translations: FloatArray, points: FloatArray
+) -> FloatArray:
+    """(J, d) point j of ``points`` (J, d) moved by rotation j (J, d, d), translation j (J, d)."""
+    if points.shape[1] == 2:
+        return _transform_planar(rotations, translations, points)
+    return np.einsum("jde,je->jd", rotations, points) + translations
+
+
+@_jit
+def _transform_planar(rot: Any, trans: Any, points: Any) -> Any:
+    out = np.empty_like(points)
+    for j in range(points.shape[0]):
+        out[j, 0] = rot[j, 0, 0] * points[j, 0] + rot[j, 0, 1] * points[j, 1] + trans[j, 0]
+        out[j, 1] = rot[j, 1, 0] * points[j, 0] + rot[j, 1, 1] * points[j, 1] + trans[j, 1]
+    return out
 
 
 def displaced(hull: ConvexHull, rotation: FloatArray, translation: FloatArray) -> ConvexHull:
@@ -294,12 +328,13 @@ class Displaceable:
         self._ellipses = EllipseColumns(robot, obstacles)
 
     @property
-    def ellipse_terms(self) -> list[EllipseTerms | None]:
-        """Per obstacle at the current placement: the exact terms of an ellipse's C-space
-        obstacle (:class:`~lyapunov_policy.scene.ellipse.EllipseTerms`: support function
-        ``c·u + ‖Aᵀu‖ + max_i p_i·u + r‖u‖``), None for a polytope or rounded obstacle (whose
-        exact C-space obstacle is :attr:`cores` with :attr:`radii`)."""
-        out: list[EllipseTerms | None] = [None] * len(self.base_obstacles)
+    def ellipse_terms(self) -> list[EllipseTerms | SolidTerms | None]:
+        """Per obstacle at the current placement: the exact terms of a curved C-space obstacle
+        (:class:`~lyapunov_policy.scene.ellipse.EllipseTerms` in 2D,
+        :class:`~lyapunov_policy.scene.solid_terms.SolidTerms` in 3D: support function
+        ``c·u + ‖Aᵀu‖ (+ ‖A₂ᵀu‖) + max_i p_i·u + r‖u‖``), None for a polytope or rounded pair
+        (whose exact C-space obstacle is :attr:`cores` with :attr:`radii`)."""
+        out: list[EllipseTerms | SolidTerms | None] = [None] * len(self.base_obstacles)
         for j, t in zip(self._ellipses.index, self._ellipses.terms, strict=True):
             out[j] = t
         return out
@@ -341,11 +376,18 @@ class Displaceable:
         return [difference_features(self.robot, o).points for o in self.obstacles]
 
     def _check_displacements(
-        self, rotations: ArrayLike, translations: ArrayLike
+        self, rotations: ArrayLike, translations: ArrayLike, trusted: bool = False
     ) -> tuple[FloatArray, FloatArray]:
-        rot, trans = check_displacements(
-            rotations, translations, len(self.base_obstacles), self.robot.dimension
-        )
+        """The displacements as float64 arrays, checked (:func:`check_displacements`) unless
+        ``trusted``: the caller built them itself as float64 arrays of the right shapes, finite,
+        with exact rotations (a perception loop's ``ModulatedPolicy.update``, which validates
+        the poses it was given and builds the matrices from angles)."""
+        if trusted:
+            rot, trans = np.asarray(rotations), np.asarray(translations)
+        else:
+            rot, trans = check_displacements(
+                rotations, translations, len(self.base_obstacles), self.robot.dimension
+            )
         self._moved = (rot.copy(), trans.copy())
         self._minkowski = None
         self._obstacles = None

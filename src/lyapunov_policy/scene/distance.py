@@ -26,9 +26,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from lyapunov_policy.errors import GeometryError
 from lyapunov_policy.scene.clearance import TranslationalClearance
-from lyapunov_policy.scene.ellipse import EllipseHull, ellipse_terms
+from lyapunov_policy.scene.ellipse import EllipseHull, exact_terms, is_curved
 from lyapunov_policy.scene.hull import ConvexHull, real_array
 from lyapunov_policy.scene.shapes import RoundedHull, core_of, radius_of
+from lyapunov_policy.scene.solids import SolidHull
 
 FloatArray = NDArray[np.float64]
 
@@ -129,7 +130,7 @@ def signed_distance_exact(a: ConvexHull, b: ConvexHull) -> Contact:
     # and scaled by a power of two (exact in floating point) to unit size, then scale back.
     origin = b.position
     s = 2.0 ** round(math.log2(max(a.diameter, b.diameter)))
-    if isinstance(a, EllipseHull) or isinstance(b, EllipseHull):
+    if is_curved(a) or is_curved(b):
         return _ellipse_exact(a, b)
     if isinstance(a, RoundedHull) or isinstance(b, RoundedHull):
         return _rounded_exact(a, b, origin, s)
@@ -149,22 +150,30 @@ def signed_distance_exact(a: ConvexHull, b: ConvexHull) -> Contact:
 
 
 def _ellipse_exact(a: ConvexHull, b: ConvexHull) -> Contact:
-    """:func:`signed_distance_exact` for a pair with an ellipse (2D): the exact terms of
-    :mod:`~lyapunov_policy.scene.ellipse` (a's position against ``b ⊕ (−a)``); the witness on
-    the ellipse is its support point along the normal. GeometryError for two ellipses."""
-    if isinstance(a, EllipseHull) and isinstance(b, EllipseHull):
-        raise GeometryError(
-            f"signed_distance: two ellipses ({a.name!r}, {b.name!r}) have no exact kernel"
-        )
-    if isinstance(a, EllipseHull):
-        c = _ellipse_exact(b, a)
-        return Contact(c.distance, c.point_b, c.point_a, -c.normal)
-    assert isinstance(b, EllipseHull)
-    dist_arr, normal_arr = ellipse_terms(a, b).evaluate(a.position[None, :])
+    """:func:`signed_distance_exact` for a pair with a curved shape (a 2D ellipse, one or
+    both; a 3D ellipsoid or exact cylinder): the exact terms of
+    :func:`~lyapunov_policy.scene.ellipse.exact_terms` (a's position against ``b ⊕ (−a)``,
+    a's frame at its position); the witness on b is b's support point along the normal."""
+    ra = a.at(np.zeros(a.dimension))  # a's frame at the origin: its shape relative to it
+    dist_arr, normal_arr = exact_terms(ra, b).evaluate(a.position[None, :])
     dist, normal = float(dist_arr[0]), np.asarray(normal_arr[0], dtype=np.float64)
-    w = b.matrix.T @ normal
-    point_b = b.position + b.matrix @ w / max(float(np.linalg.norm(w)), 1e-300)
+    point_b = support_point(b, normal)
     return Contact(dist, point_b + dist * normal, point_b, normal)
+
+
+def support_point(hull: ConvexHull, direction: FloatArray) -> FloatArray:
+    """(d,) a world point of ``hull`` extreme along ``direction`` (d,): an ellipse's unique
+    one, a rounded hull's core point plus the ball's, a polytope's first extreme vertex."""
+    n = np.asarray(direction, dtype=np.float64)
+    if isinstance(hull, EllipseHull | SolidHull):
+        w = hull.matrix.T @ n
+        out = hull.world_centre + hull.matrix @ w / max(float(np.linalg.norm(w)), 1e-300)
+        if isinstance(hull, SolidHull):  # the axis segment ±l·a
+            out = out + hull.half_height * float(np.sign(n @ hull.axis)) * hull.axis
+        return out
+    pts = core_of(hull) @ hull.rotation.T + hull.position
+    out = pts[int(np.argmax(pts @ n))]
+    return out + radius_of(hull) * n / max(float(np.linalg.norm(n)), 1e-300)
 
 
 def _rounded_exact(a: ConvexHull, b: ConvexHull, origin: FloatArray, s: float) -> Contact:

@@ -34,12 +34,20 @@ from lyapunov_policy.scene.motion import (
     states_at,
 )
 from lyapunov_policy.scene.robot_spec import RobotSpec, read_robot_spec
+from lyapunov_policy.scene.solids import is_solid
 from lyapunov_policy.scene.toml_writer import scene_toml
 from lyapunov_policy.settings import Settings
 
 FloatArray = NDArray[np.float64]
 
-BUILTIN_SCENES = ("hallway", "cross", "shelf", "panda-shelf", "hallway_moving")
+BUILTIN_SCENES = (
+    "hallway",
+    "cross",
+    "shelf",
+    "panda-shelf",
+    "hallway_moving",
+    "shelf_moving",
+)
 
 
 @dataclass(frozen=True)
@@ -335,8 +343,24 @@ def parse_scene(text: str, where: str = "<string>") -> Scene:
         path=where,
         arm=arm,
     )
+    _check_solid_pairs(ctx, scene)
     _check_goal(ctx, scene)
     return scene
+
+
+def _check_solid_pairs(ctx: parse.Context, scene: Scene) -> None:
+    """SceneError naming the obstacle where a solid robot (ellipsoid, exact cylinder) meets a
+    solid obstacle: their sum has no exact kernel (scene.solid_terms)."""
+    if not is_solid(scene.robot):
+        return
+    for j, o in enumerate(scene.obstacles):
+        if is_solid(o.hull):
+            raise ctx.err(
+                f"obstacles[{j}]",
+                f"obstacle {o.name!r}: an ellipsoid or exact-cylinder robot against an "
+                "ellipsoid or exact-cylinder obstacle has no exact kernel; describe one of "
+                "them by a sphere, a capsule, a box or vertices",
+            )
 
 
 def _obstacles(ctx: parse.Context, data: dict[str, Any], d: int) -> tuple[Obstacle, ...]:

@@ -157,6 +157,12 @@ def _setup(
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         net = LyapunovNet(demos.goal, scale, hidden, dtype=dtype)
+    if s.network.init_gain != 1.0:
+        first = net.hidden_layers[0]
+        assert isinstance(first, torch.nn.Linear)
+        with torch.no_grad():
+            first.weight.mul_(s.network.init_gain)
+            first.bias.mul_(s.network.init_gain)
     info: dict[str, Any] = dict(data.counts)
     info.update(seed=seed, device=str(dev), scale=scale, batch_size=batch_size)
     x_ws = workspace_points(demos, s)  # (N, d) m
@@ -310,6 +316,8 @@ def _train(
     )
     try:
         for _ in range(s.optimiser.epochs):
+            if s.optimiser.lr_final is not None:
+                run.trainer.set_lr(_scheduled_lr(run, loop, t_start))
             row = _epoch(run, loop, seed, t_start)
             if checkpoint is not None:
                 checkpoint.maybe_save(loop.epoch)
@@ -328,6 +336,20 @@ def _train(
     finally:
         bar.close()
         torch.set_num_threads(threads_before)
+
+
+def _scheduled_lr(run: _Run, loop: _Loop, t_start: float) -> float:
+    """The cosine schedule of ``lr_final``: lr_f + (lr − lr_f)(1 + cos πf)/2, f ∈ [0, 1] the
+    used share of the budget nearest its end (this call's epochs, wall time, CPU time)."""
+    opt = run.s.optimiser
+    assert opt.lr_final is not None
+    used = [(loop.epoch - run.epoch0) / max(opt.epochs, 1)]
+    if opt.time_budget is not None:
+        used.append((time.perf_counter() - t_start) / opt.time_budget)
+    if opt.cpu_budget is not None:
+        used.append((time.process_time() - run.cpu_start) / opt.cpu_budget)
+    f = min(max(used), 1.0)
+    return opt.lr_final + 0.5 * (opt.lr - opt.lr_final) * (1.0 + math.cos(math.pi * f))
 
 
 def _epoch(run: _Run, loop: _Loop, seed: int, t_start: float) -> dict[str, float]:

@@ -126,6 +126,18 @@ def prepare_pairs(
     )
 
 
+def density_weights(data: PairData, radius: float, power: float) -> FloatArray:
+    """Weights (P,) of the pairs' direction terms: (n̄ / n_p)^power, n_p the number of
+    normalised training points u within ``radius`` of the pair's start (itself included),
+    n̄ the mean of n over the pairs in the direction term; rescaled to mean 1 over those."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(data.u)
+    n = tree.query_ball_point(data.u[data.pair_row], r=radius, return_length=True)
+    w = (float(np.mean(n[data.direction_mask])) / np.maximum(n, 1).astype(np.float64)) ** power
+    return w / float(np.mean(w[data.direction_mask]))
+
+
 def batches(
     data: PairData, batch_size: int, rng: np.random.Generator
 ) -> Iterator[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]]:

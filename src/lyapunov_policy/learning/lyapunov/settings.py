@@ -59,11 +59,15 @@ class NetworkSettings(Settings):
     hidden: tuple[int, ...] | None = None  # φ's hidden widths; None: Table A1 for the dimension
     dtype: Literal["float32", "float64"] = "float32"  # training precision
     threads: int | None = None  # torch CPU threads while training; None: torch's current setting
+    # the first layer's initial weights and biases × this (> 1: finer detail early; 1: torch's)
+    init_gain: float = 1.0
 
     def validate(self) -> None:
         ok = self.hidden is None or (len(self.hidden) > 0 and min(self.hidden) > 0)
         self.require(ok, f"bad hidden widths {self.hidden}")
         self.require(self.threads is None or self.threads >= 1, "threads must be >= 1 or None")
+        ok = math.isfinite(self.init_gain) and self.init_gain > 0
+        self.require(ok, f"init_gain must be > 0, got {self.init_gain}")
 
 
 @dataclass(frozen=True)
@@ -75,11 +79,18 @@ class OptimiserSettings(Settings):
     # s of this process's CPU time for this call (setup included); None: no CPU limit
     cpu_budget: float | None = None
     lr: float = 3e-3  # Adam learning rate
+    # Adam's rate falls from lr to this (cosine) over the budget (epochs, time or CPU, whichever
+    # is nearest its end); None: constant lr
+    lr_final: float | None = None
     batch_size: int | None = None  # points per mini-batch; None: P/8 clipped to [256, 2048]
     patience: int = 50  # epochs without objective improvement > tol (while feasible) → converged
     tol: float = 1e-3  # objective improvement that counts (the objective lies in [0, 2])
     # s of wall time between checkpoints (fit_lyapunov's ``checkpoint`` file); None: none
     checkpoint_every: float | None = None
+    # > 0: each pair's direction term is weighted by (n̄ / n)^density_power, n the number of
+    # training points within this normalised radius of it (n̄ their mean); 0: equal weights
+    density_radius: float = 0.0
+    density_power: float = 1.0  # exponent of the density weights (0 ≤ p ≤ 2)
 
     def validate(self) -> None:
         self.require(self.epochs >= 0, f"epochs must be >= 0, got {self.epochs}")
@@ -88,12 +99,18 @@ class OptimiserSettings(Settings):
         ok = self.cpu_budget is None or self.cpu_budget > 0
         self.require(ok, "cpu_budget must be > 0 s or None")
         self.require(self.lr > 0, f"lr must be > 0, got {self.lr}")
+        ok = self.lr_final is None or 0 < self.lr_final <= self.lr
+        self.require(ok, f"lr_final must be in (0, lr] or None, got {self.lr_final}")
         ok = self.batch_size is None or self.batch_size >= 1
         self.require(ok, f"batch_size must be >= 1: {self.batch_size}")
         self.require(self.patience >= 1, "patience must be >= 1")
         self.require(self.tol >= 0, "tol must be >= 0")
         ok = self.checkpoint_every is None or 0 < self.checkpoint_every < math.inf
         self.require(ok, f"checkpoint_every must be > 0 s or None, got {self.checkpoint_every}")
+        ok = _finite_at_least_zero(self.density_radius)
+        self.require(ok, f"density_radius must be >= 0, got {self.density_radius}")
+        ok = 0 <= self.density_power <= 2
+        self.require(ok, f"density_power must be in [0, 2], got {self.density_power}")
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ import torch
 from lyapunov_policy.errors import ModelFileError, TrainingError
 from lyapunov_policy.learning.lyapunov.conditions import Guide
 from lyapunov_policy.learning.lyapunov.network import LyapunovNet
-from lyapunov_policy.learning.lyapunov.pairs import TINY, PairData, batches
+from lyapunov_policy.learning.lyapunov.pairs import TINY, PairData, batches, density_weights
 from lyapunov_policy.learning.lyapunov.policy import TrainingState
 from lyapunov_policy.learning.lyapunov.settings import LyapunovSettings
 from lyapunov_policy.learning.lyapunov.weights import FloatArray
@@ -68,6 +68,10 @@ class Trainer:
         self.pair_row = torch.as_tensor(data.pair_row, device=dev)  # (P,)
         self.vdir = torch.as_tensor(data.direction, dtype=dtype, device=dev)  # (P, d)
         self.m_dir = torch.as_tensor(data.direction_mask, device=dev)  # (P,)
+        self.w_dir: torch.Tensor | None = None  # (P,) direction weights; None: all 1
+        if s.optimiser.density_radius > 0:
+            w = density_weights(data, s.optimiser.density_radius, s.optimiser.density_power)
+            self.w_dir = torch.as_tensor(w, dtype=dtype, device=dev)
         self.m_pos = torch.as_tensor(data.positivity_mask, device=dev)
         self.m_dec = torch.as_tensor(data.decrease_mask, device=dev)
         self.radius = torch.as_tensor(data.radius, dtype=dtype, device=dev)
@@ -129,6 +133,11 @@ class Trainer:
             lambda_workspace=self.lam_ws.cpu().to(torch.float64).numpy(),
         )
 
+    def set_lr(self, lr: float) -> None:
+        """Adam's learning rate from the next step on (the ``lr_final`` schedule)."""
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+
     # -- one epoch --------------------------------------------------------------------------------
     def _batch_loss(
         self, rows: torch.Tensor, local: torch.Tensor, pairs: torch.Tensor
@@ -142,7 +151,11 @@ class Trainer:
             1e-12
         )
         n_dir = int(md.sum())
-        objective = ((1.0 + cos) * md).sum() / max(n_dir, 1)  # eq. 13, first term
+        if self.w_dir is None:
+            objective = ((1.0 + cos) * md).sum() / max(n_dir, 1)  # eq. 13, first term
+        else:  # the same, each pair weighted (density_radius)
+            w = self.w_dir[pairs] * md
+            objective = ((1.0 + cos) * w).sum() / w.sum().clamp_min(1e-12)
         g_pos = s.constraints.positivity_margin * self.radius[pairs] - vn  # (p_b,)
         g_dec = vn1 - self.keep * vn
         lp, ld = self.lam_pos[pairs], self.lam_dec[pairs]

@@ -238,10 +238,6 @@ class ObstacleStates:
             np.broadcast_to(self.angular, (*lever.shape[:2], self.angular.shape[1])), lever
         )
 
-    def transform_points(self, points: FloatArray) -> FloatArray:
-        """(J, d) home-pose points of each obstacle (e.g. its reference) moved to this time."""
-        return (self.rotations @ points[:, :, None])[:, :, 0] + self.translations
-
 
 def home_states(pivots: FloatArray, moving: NDArray[np.bool_]) -> ObstacleStates:
     """Every obstacle at its home pose and at rest (time 0 of a scene without motion)."""

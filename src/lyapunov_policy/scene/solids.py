@@ -112,6 +112,7 @@ class SolidHull(ConvexHull):
         return point_terms(self).evaluate(p)[0] <= margin
 
     def _inside(self, z: FloatArray) -> NDArray[np.bool_]:
+        """(B,) whether points z (B, 3) of the axis frame lie inside (each subclass's shape)."""
         raise NotImplementedError
 
     def with_reference(self, name: str, reference: ArrayLike) -> SolidHull:
@@ -147,7 +148,7 @@ class SolidHull(ConvexHull):
 
     @property
     def extents(self) -> FloatArray:
-        """The solid's half-extents along its frame's axes, m."""
+        """The solid's half-extents along its frame's axes, m (each subclass's shape)."""
         raise NotImplementedError
 
     def coal_transform(self) -> Any:
